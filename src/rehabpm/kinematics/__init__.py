@@ -1,0 +1,49 @@
+"""Kinematics of the 3UPS+RPU manipulator (numpy only, vectorised over ``(..., 4)``).
+
+Pose ``(x, z, pitch, yaw)`` with ``R_f_m = Ry(pitch) Rz(yaw)`` (MECHANISM.md);
+actuated coordinates ``q = (q13, q23, q33, q42)``. One pose in, one value out
+(errors raise); a batch in, a result with a per-sample ``status`` out.
+"""
+
+from rehabpm.kinematics._core import (
+    InvalidInputError,
+    KinematicsError,
+    Status,
+    UnreachableError,
+    rotation_f_m,
+    transform_f_m,
+)
+from rehabpm.kinematics.forward import ForwardResult, forward, forward_full
+from rehabpm.kinematics.inverse import InverseResult, inverse
+from rehabpm.kinematics.jacobian import (
+    jacobian,
+    joint_velocity,
+    pose_velocity,
+    singularity_indices,
+)
+from rehabpm.kinematics.limbs import JointCoordinates, LimbFrames, inverse_full, limb_frames
+from rehabpm.kinematics.workspace import WorkspaceMap, workspace
+
+__all__ = [
+    "ForwardResult",
+    "InvalidInputError",
+    "InverseResult",
+    "JointCoordinates",
+    "KinematicsError",
+    "LimbFrames",
+    "Status",
+    "UnreachableError",
+    "WorkspaceMap",
+    "forward",
+    "forward_full",
+    "inverse",
+    "inverse_full",
+    "jacobian",
+    "joint_velocity",
+    "limb_frames",
+    "pose_velocity",
+    "rotation_f_m",
+    "singularity_indices",
+    "transform_f_m",
+    "workspace",
+]

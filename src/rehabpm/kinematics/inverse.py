@@ -1,0 +1,195 @@
+"""Closed-form inverse kinematics: pose -> actuated coordinates.
+
+For the mechanism's orientation ``R_f_m = Ry(pitch) Rz(yaw)`` (MECHANISM.md,
+erratum 1 of the paper) the closure equations (3)-(4) give
+
+    q_i3 = || p_f_m + R_f_m a_i - A0_i ||,  i = 1..3      (UPS limbs, cf. eq. 5)
+    q42  = || (x - x4, z) ||                              (RPU limb, eq. 4)
+
+A single pose takes a pure-Python path (a control loop calls it once per
+cycle); a batch takes the numpy path. Both check every joint limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rehabpm.geometry import Geometry
+from rehabpm.kinematics._core import (
+    JOINT_NAMES,
+    POSE_NAMES,
+    Status,
+    UnreachableError,
+    actuated_from_pose,
+    as_samples,
+    describe_sample,
+    limit_status,
+    limit_violation_message,
+    scalar_floats,
+)
+
+__all__ = ["InverseResult", "inverse"]
+
+
+@dataclass(frozen=True)
+class InverseResult:
+    """Batch inverse kinematics.
+
+    Attributes:
+        q: ``(..., 4)`` actuated coordinates ``(q13, q23, q33, q42)``, m. Rows whose
+            status is not OK hold the closed-form value where it is finite (it
+            is the length the legs would need) and NaN where the input was not finite.
+        status: ``(...)`` :class:`Status` codes (``int8``).
+    """
+
+    q: np.ndarray
+    status: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Boolean mask of the samples within every limit."""
+        return self.status == Status.OK
+
+    def raise_if_any(self) -> None:
+        """Raise :class:`UnreachableError` naming the first failing sample, if any."""
+        bad = np.flatnonzero(self.status.ravel() != Status.OK)
+        if bad.size:
+            first = int(bad[0])
+            code = Status(int(self.status.ravel()[first]))
+            raise UnreachableError(
+                f"inverse: {bad.size} of {self.status.size} poses are not reachable; "
+                f"the first is sample {first} ({code.name})",
+                code,
+            )
+
+
+def _inverse_one(g: Geometry, x: float, z: float, pitch: float, yaw: float) -> list[float] | None:
+    """Scalar closed form with limit checks; ``None`` when a limit is violated."""
+    s = g.scalars
+    ct, st = math.cos(pitch), math.sin(pitch)
+    cp, sp = math.cos(yaw), math.sin(yaw)
+    cos_u, cos_s = s.cos_universal_max, s.cos_spherical_max
+    q = [0.0, 0.0, 0.0, 0.0]
+    for i in range(3):
+        ax, ay, az = s.platform[i]
+        bx, by, bz = s.base[i]
+        u = ax * cp - ay * sp
+        lx = x + ct * u + st * az - bx
+        ly = ax * sp + ay * cp - by
+        lz = z - st * u + ct * az - bz
+        length = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if not s.q_min[i] <= length <= s.q_max[i]:
+            return None
+        if lz < cos_u * length or lx * st + lz * ct < cos_s * length:
+            return None
+        q[i] = length
+    dx = x - s.x4
+    q4 = math.hypot(dx, z)
+    if not s.q_min[3] <= q4 <= s.q_max[3]:
+        return None
+    if z < cos_u * q4 or dx * st + z * ct < cos_u * q4:
+        return None
+    q[3] = q4
+    return q
+
+
+def inverse(geometry: Geometry, pose: object) -> np.ndarray | InverseResult:
+    """Actuated coordinates ``q = (q13, q23, q33, q42)`` (m) of poses ``(x, z, pitch, yaw)``.
+
+    Args:
+        geometry: the robot.
+        pose: one pose ``(4,)`` or a batch ``(..., 4)``; m and rad, ``{f}``.
+
+    Returns:
+        For one pose, the ``(4,)`` array ``q``. For a batch, an
+        :class:`InverseResult` with ``q`` ``(..., 4)`` and a per-sample ``status``.
+
+    Raises:
+        InvalidInputError: wrong shape, or (one pose) a NaN/infinite value.
+        UnreachableError: (one pose) a prismatic stroke, universal or spherical
+            joint limit is violated; the message says which.
+    """
+    one = scalar_floats(pose, "inverse: pose", POSE_NAMES)
+    if one is not None:
+        q = _inverse_one(geometry, *one)
+        if q is None:
+            sample = np.array(one)
+            q_raw = actuated_from_pose(geometry, sample)
+            status = Status(int(limit_status(geometry, sample, q_raw)))
+            raise UnreachableError(
+                f"inverse: pose {describe_sample(one, POSE_NAMES)} is not reachable "
+                f"({status.name}): {limit_violation_message(geometry, sample, q_raw)}",
+                status,
+            )
+        return np.array(q)
+    poses = as_samples(pose, "inverse: pose", POSE_NAMES)
+    if poses.ndim == 1:  # one sample in a form the fast check did not take (e.g. float32)
+        return inverse(geometry, poses)
+    flat = poses.reshape(-1, 4)
+    q = np.empty_like(flat)
+    ok = np.empty(flat.shape[0], dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for lo in range(0, flat.shape[0], CHUNK):
+            hi = min(flat.shape[0], lo + CHUNK)
+            _inverse_chunk(geometry, flat[lo:hi], q[lo:hi], ok[lo:hi])
+        status = np.zeros(flat.shape[0], dtype=np.int8)
+        bad = np.flatnonzero(~ok)
+        if bad.size:  # rare: classify the failures with the detailed (slower) check
+            status[bad] = limit_status(geometry, flat[bad], q[bad])
+    return InverseResult(q=q.reshape(poses.shape), status=status.reshape(poses.shape[:-1]))
+
+
+CHUNK = 8192
+"""Poses per chunk of the batch path: its temporaries stay in cache."""
+
+
+def _inverse_chunk(g: Geometry, pose: np.ndarray, q: np.ndarray, ok: np.ndarray) -> None:
+    """Closed form and a pass/fail limit check for ``(n, 4)`` poses, written into ``q``, ``ok``.
+
+    The same equations and limits as :func:`_inverse_one`; NaN fails every
+    comparison, so non-finite poses come out not ``ok``.
+    """
+    s = g.scalars
+    x, z, pitch, yaw = pose[:, 0], pose[:, 1], pose[:, 2], pose[:, 3]
+    ct, st = np.cos(pitch), np.sin(pitch)
+    cp, sp = np.cos(yaw), np.sin(yaw)
+    ok[:] = True
+    for i in range(3):
+        ax, ay, az = s.platform[i]
+        bx, by, bz = s.base[i]
+        u = ax * cp - ay * sp
+        lx = ct * u
+        lx += x - bx
+        ly = ax * sp + ay * cp
+        ly -= by
+        lz = z - bz
+        lz -= st * u
+        if az:
+            lx += st * az
+            lz += ct * az
+        length = np.sqrt(lx * lx + ly * ly + lz * lz)
+        q[:, i] = length
+        ok &= length >= s.q_min[i]
+        ok &= length <= s.q_max[i]
+        ok &= lz >= s.cos_universal_max * length
+        lx *= st
+        lx += lz * ct
+        ok &= lx >= s.cos_spherical_max * length
+    dx = x - s.x4
+    q4 = np.hypot(dx, z)
+    q[:, 3] = q4
+    ok &= q4 >= s.q_min[3]
+    ok &= q4 <= s.q_max[3]
+    bound = s.cos_universal_max * q4
+    ok &= z >= bound
+    dx *= st
+    dx += z * ct
+    ok &= dx >= bound
+
+
+def joint_names() -> tuple[str, ...]:
+    """Names of the actuated coordinates, in order."""
+    return JOINT_NAMES
