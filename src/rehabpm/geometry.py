@@ -47,13 +47,16 @@ class GeometryFileError(ValueError):
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveLength = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Pose4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
+Lengths4 = Annotated[list[PositiveLength], Field(min_length=4, max_length=4)]
 
 
 class _PointSpec(BaseModel):
     """A limb point, either as Cartesian coordinates or as radius and angle in the X-Y plane."""
 
     model_config = ConfigDict(extra="forbid")
-    point_m: tuple[Finite, Finite, Finite] | None = None
+    point_m: Vector3 | None = None
     radius_m: PositiveLength | None = None
     angle_deg: Finite | None = None
 
@@ -68,7 +71,7 @@ class _PointSpec(BaseModel):
 
     def to_point(self) -> tuple[float, float, float]:
         if self.point_m is not None:
-            return self.point_m
+            return (self.point_m[0], self.point_m[1], self.point_m[2])
         angle = math.radians(self.angle_deg)
         return (self.radius_m * math.cos(angle), self.radius_m * math.sin(angle), 0.0)
 
@@ -81,8 +84,8 @@ class _LimbSpec(BaseModel):
 
 class _LimitsSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    prismatic_min_m: tuple[PositiveLength, PositiveLength, PositiveLength, PositiveLength]
-    prismatic_max_m: tuple[PositiveLength, PositiveLength, PositiveLength, PositiveLength]
+    prismatic_min_m: Lengths4
+    prismatic_max_m: Lengths4
     universal_max_deg: Annotated[float, Field(gt=0.0, le=180.0)]
     spherical_max_deg: Annotated[float, Field(gt=0.0, le=180.0)]
 
@@ -99,7 +102,7 @@ class _LimitsSpec(BaseModel):
 class _GeometrySpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     central_joint_x_m: Finite = 0.0
-    home_pose: tuple[Finite, Finite, Finite, Finite]
+    home_pose: Pose4
     ups: Annotated[list[_LimbSpec], Field(min_length=N_UPS, max_length=N_UPS)]
     limits: _LimitsSpec
 

@@ -45,7 +45,7 @@ from rehabpm.kinematics._core import (
 
 __all__ = ["ForwardResult", "forward", "forward_full"]
 
-TOLERANCE_M = 1e-12
+TOLERANCE_M = 1e-14
 """Default convergence tolerance: largest leg-length residual ``| ||L_i|| - q_i |``, m."""
 MAX_ITERATIONS = 25
 CONTINUATION_STEP_M = 0.02
@@ -320,27 +320,31 @@ def _forward_batch(
             )
         pv, it, res, st, _ = _newton_batch(g, qv, p0, tol, max_iterations)
     else:
+        # Continuation, sample by sample exactly as the scalar path does it: each
+        # sample takes its own number of steps; stage k advances those that have one.
         q_home = actuated_from_pose(g, g.home_pose)
         sign_home = _home_det_sign(g)
-        steps = _continuation_steps(q_home, qv) if idx.size else 1
+        span = np.max(np.abs(qv - q_home), axis=-1) if idx.size else np.zeros(0)
+        steps = np.maximum(1, np.ceil(span / CONTINUATION_STEP_M)).astype(int)
         pv = np.broadcast_to(g.home_pose, qv.shape).copy()
         it = np.zeros(idx.size, dtype=np.int32)
         st = np.full(idx.size, Status.OK, dtype=np.int8)
         res = np.zeros(idx.size)
-        for k in range(1, steps + 1):
-            alive = np.flatnonzero(st == Status.OK)
-            if alive.size == 0:
-                break
-            last = k == steps
-            q_k = q_home + (qv[alive] - q_home) * (k / steps)
-            p_k, it_k, res_k, st_k, sign_k = _newton_batch(
-                g, q_k, pv[alive], tol if last else CONTINUATION_TOLERANCE_M, max_iterations
-            )
-            pv[alive] = p_k
-            it[alive] += it_k
-            res[alive] = res_k
-            left = (st_k == Status.OK) & (sign_k != 0.0) & (sign_k != sign_home)
-            st[alive] = np.where(left, Status.LEFT_WORKING_MODE, st_k).astype(np.int8)
+        for k in range(1, int(steps.max(initial=0)) + 1):
+            for last in (False, True):
+                alive = np.flatnonzero((st == Status.OK) & (k <= steps) & ((k == steps) == last))
+                if alive.size == 0:
+                    continue
+                frac = (k / steps[alive])[:, None]
+                q_k = q_home + (qv[alive] - q_home) * frac
+                p_k, it_k, res_k, st_k, sign_k = _newton_batch(
+                    g, q_k, pv[alive], tol if last else CONTINUATION_TOLERANCE_M, max_iterations
+                )
+                pv[alive] = p_k
+                it[alive] += it_k
+                res[alive] = res_k
+                left = (st_k == Status.OK) & (sign_k != 0.0) & (sign_k != sign_home)
+                st[alive] = np.where(left, Status.LEFT_WORKING_MODE, st_k).astype(np.int8)
     pose[idx] = pv
     iterations[idx] = it
     residual[idx] = res
