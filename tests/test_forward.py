@@ -182,3 +182,25 @@ def test_eleven_equation_baseline_agrees() -> None:
     assert_within(one.pose, poses[0], 1e-10)
     # Its default start is the home pose.
     assert_within(forward_full(g, inverse(g, g.home_pose)).pose, g.home_pose, 1e-12)
+
+
+def test_eleven_equation_jacobian_matches_finite_differences() -> None:
+    g = Geometry.paper()
+    rng = np.random.default_rng(5)
+    q = np.array([0.70, 0.69, 0.71, 0.68])
+    for _ in range(5):
+        u = np.concatenate([rng.uniform(1.0, 2.0, 7), [0.01, 0.68, 0.05, -0.03]])
+        _, J = forward_module._full_residual_and_jacobian(g, q, u)
+        h = 1e-6
+        numeric = np.stack(
+            [
+                (
+                    forward_module._full_residual_and_jacobian(g, q, u + h * e)[0]
+                    - forward_module._full_residual_and_jacobian(g, q, u - h * e)[0]
+                )
+                / (2 * h)
+                for e in np.eye(11)
+            ],
+            axis=-1,
+        )
+        assert_within(J, numeric, 1e-9)

@@ -505,9 +505,12 @@ def forward_full(
         converged = np.max(np.abs(F), axis=-1) <= tol
         if count == max_iterations or np.all(converged):
             break
-        step = np.linalg.solve(J, -F[..., None])[..., 0]
-        u = np.where(converged[..., None], u, u + step)
-        iterations = iterations + ~converged
+        # Singular iterates (and converged ones) take no step and stay unconverged.
+        moving = ~converged & (np.abs(np.linalg.det(J)) > np.finfo(float).tiny)
+        step = np.zeros_like(u)
+        step[moving] = np.linalg.solve(J[moving], -F[moving][..., None])[..., 0]
+        u = u + step
+        iterations = iterations + moving
     pose = u[..., 7:]
     residual = np.max(np.abs(actuated_from_pose(geometry, pose) - qs), axis=-1)
     status = np.where(converged, Status.OK, Status.NOT_CONVERGED).astype(np.int8)

@@ -21,7 +21,14 @@ from __future__ import annotations
 import numpy as np
 
 from rehabpm.geometry import Geometry
-from rehabpm.kinematics._core import POSE_NAMES, as_samples, leg_vectors
+from rehabpm.kinematics._core import (
+    POSE_NAMES,
+    InvalidInputError,
+    KinematicsError,
+    Status,
+    as_samples,
+    leg_vectors,
+)
 
 __all__ = [
     "jacobian",
@@ -31,13 +38,25 @@ __all__ = [
 ]
 
 
+def _finite_samples(values: object, what: str) -> np.ndarray:
+    array = as_samples(values, what, POSE_NAMES)
+    bad = ~np.all(np.isfinite(array), axis=-1)
+    if np.any(bad):
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InvalidInputError(
+            f"{what}: NaN or infinite values in {int(bad.sum())} sample(s), first at index {first}",
+            Status.NOT_FINITE,
+        )
+    return array
+
+
 def jacobian(geometry: Geometry, pose: object) -> np.ndarray:
     """``J = dq/dpose`` with ``q_dot = J @ pose_dot``, shape ``(..., 4, 4)``.
 
     Args:
         pose: ``(..., 4)`` poses ``(x, z, pitch, yaw)``, m and rad.
     """
-    pose = as_samples(pose, "jacobian: pose", POSE_NAMES)
+    pose = _finite_samples(pose, "jacobian: pose")
     L, dL = leg_vectors(geometry, pose)
     lengths = np.sqrt(np.einsum("...ij,...ij->...i", L, L))
     J = np.zeros((*pose.shape[:-1], 4, 4))
@@ -52,7 +71,7 @@ def jacobian(geometry: Geometry, pose: object) -> np.ndarray:
 def joint_velocity(geometry: Geometry, pose: object, pose_dot: object) -> np.ndarray:
     """``q_dot = J(pose) @ pose_dot``; shapes ``(..., 4)``, m/s from (m/s, m/s, rad/s, rad/s)."""
     J = jacobian(geometry, pose)
-    pose_dot = as_samples(pose_dot, "joint_velocity: pose_dot", POSE_NAMES)
+    pose_dot = _finite_samples(pose_dot, "joint_velocity: pose_dot")
     return np.einsum("...ij,...j->...i", J, pose_dot)
 
 
@@ -60,10 +79,18 @@ def pose_velocity(geometry: Geometry, pose: object, q_dot: object) -> np.ndarray
     """``pose_dot = J(pose)^-1 @ q_dot`` (forward velocity problem), shapes ``(..., 4)``.
 
     Raises:
-        numpy.linalg.LinAlgError: ``J`` is exactly singular at ``pose``.
+        KinematicsError: ``J`` is singular (to working precision) at a pose:
+            the forward velocity problem has no unique answer there.
     """
     J = jacobian(geometry, pose)
-    q_dot = np.asarray(q_dot, dtype=float)
+    q_dot = _finite_samples(q_dot, "pose_velocity: q_dot")
+    _, cond = singularity_indices(geometry, pose)
+    singular = ~(cond < 1.0 / np.finfo(float).eps)
+    if np.any(singular):
+        first = tuple(int(i) for i in np.argwhere(np.atleast_1d(singular))[0])
+        raise KinematicsError(
+            f"pose_velocity: J is singular (Type II singularity) at sample {first}", Status.SINGULAR
+        )
     return np.linalg.solve(J, q_dot[..., None])[..., 0]
 
 
