@@ -19,7 +19,6 @@ import numpy as np
 
 from rehabpm.geometry import Geometry
 from rehabpm.kinematics._core import (
-    JOINT_NAMES,
     POSE_NAMES,
     Status,
     UnreachableError,
@@ -131,10 +130,11 @@ def inverse(geometry: Geometry, pose: object) -> np.ndarray | InverseResult:
     flat = poses.reshape(-1, 4)
     q = np.empty_like(flat)
     ok = np.empty(flat.shape[0], dtype=bool)
+    scratch = np.empty((10, min(CHUNK, flat.shape[0])))
     with np.errstate(invalid="ignore"):
         for lo in range(0, flat.shape[0], CHUNK):
             hi = min(flat.shape[0], lo + CHUNK)
-            _inverse_chunk(geometry, flat[lo:hi], q[lo:hi], ok[lo:hi])
+            _inverse_chunk(geometry, flat[lo:hi], q[lo:hi], ok[lo:hi], scratch)
         status = np.zeros(flat.shape[0], dtype=np.int8)
         bad = np.flatnonzero(~ok)
         if bad.size:  # rare: classify the failures with the detailed (slower) check
@@ -146,50 +146,61 @@ CHUNK = 8192
 """Poses per chunk of the batch path: its temporaries stay in cache."""
 
 
-def _inverse_chunk(g: Geometry, pose: np.ndarray, q: np.ndarray, ok: np.ndarray) -> None:
+def _inverse_chunk(
+    g: Geometry, pose: np.ndarray, q: np.ndarray, ok: np.ndarray, scratch: np.ndarray
+) -> None:
     """Closed form and a pass/fail limit check for ``(n, 4)`` poses, written into ``q``, ``ok``.
 
-    The same equations and limits as :func:`_inverse_one`; NaN fails every
-    comparison, so non-finite poses come out not ``ok``.
+    The same equations and limits as :func:`_inverse_one`. Every operation writes
+    into ``scratch`` (``(10, >= n)``) instead of a new array: it measured ~25 %
+    faster than the plain expressions. NaN fails every comparison, so
+    non-finite poses come out not ``ok``.
     """
     s = g.scalars
-    x, z, pitch, yaw = pose[:, 0], pose[:, 1], pose[:, 2], pose[:, 3]
-    ct, st = np.cos(pitch), np.sin(pitch)
-    cp, sp = np.cos(yaw), np.sin(yaw)
+    n = pose.shape[0]
+    ct, st, cp, sp, u, lx, ly, lz, t, length = (row[:n] for row in scratch)
+    x, z = pose[:, 0], pose[:, 1]
+    np.cos(pose[:, 2], out=ct)
+    np.sin(pose[:, 2], out=st)
+    np.cos(pose[:, 3], out=cp)
+    np.sin(pose[:, 3], out=sp)
     ok[:] = True
     for i in range(3):
         ax, ay, az = s.platform[i]
         bx, by, bz = s.base[i]
-        u = ax * cp - ay * sp
-        lx = ct * u
-        lx += x - bx
-        ly = ax * sp + ay * cp
+        # u = ax cp - ay sp; L = (x + ct u + st az - bx, ax sp + ay cp - by, z - st u + ct az - bz)
+        np.multiply(cp, ax, out=u)
+        u -= np.multiply(sp, ay, out=t)
+        np.multiply(ct, u, out=lx)
+        lx += x
+        lx -= bx
+        np.multiply(sp, ax, out=ly)
+        ly += np.multiply(cp, ay, out=t)
         ly -= by
-        lz = z - bz
-        lz -= st * u
+        np.multiply(st, u, out=lz)
+        np.subtract(z, lz, out=lz)
+        lz -= bz
         if az:
-            lx += st * az
-            lz += ct * az
-        length = np.sqrt(lx * lx + ly * ly + lz * lz)
+            lx += np.multiply(st, az, out=t)
+            lz += np.multiply(ct, az, out=t)
+        np.multiply(lx, lx, out=length)
+        length += np.multiply(ly, ly, out=t)
+        length += np.multiply(lz, lz, out=t)
+        np.sqrt(length, out=length)
         q[:, i] = length
         ok &= length >= s.q_min[i]
         ok &= length <= s.q_max[i]
-        ok &= lz >= s.cos_universal_max * length
+        ok &= lz >= np.multiply(length, s.cos_universal_max, out=t)  # leg to Z_f
         lx *= st
-        lx += lz * ct
-        ok &= lx >= s.cos_spherical_max * length
-    dx = x - s.x4
-    q4 = np.hypot(dx, z)
-    q[:, 3] = q4
-    ok &= q4 >= s.q_min[3]
-    ok &= q4 <= s.q_max[3]
-    bound = s.cos_universal_max * q4
-    ok &= z >= bound
-    dx *= st
-    dx += z * ct
-    ok &= dx >= bound
-
-
-def joint_names() -> tuple[str, ...]:
-    """Names of the actuated coordinates, in order."""
-    return JOINT_NAMES
+        lx += np.multiply(lz, ct, out=t)  # L . Z_m
+        ok &= lx >= np.multiply(length, s.cos_spherical_max, out=t)  # leg to Z_m
+    np.subtract(x, s.x4, out=u)
+    np.hypot(u, z, out=length)
+    q[:, 3] = length
+    ok &= length >= s.q_min[3]
+    ok &= length <= s.q_max[3]
+    np.multiply(length, s.cos_universal_max, out=t)
+    ok &= z >= t  # central leg to Z_f (R joint)
+    u *= st
+    u += np.multiply(z, ct, out=lx)
+    ok &= u >= t  # central leg to Z_m (U joint)
