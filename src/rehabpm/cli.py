@@ -1,0 +1,412 @@
+"""Command line: ``rehabpm ik | fk | workspace | demo``.
+
+Every command takes ``--robot``: a robot description file (TOML) or the name of
+a bundled one (``paper``, ``upv_lab_config1``); the default is the paper's
+robot. Units are SI: m for ``x``, ``z`` and the actuated coordinates
+``q = (q13, q23, q33, q42)``, rad for ``pitch`` and ``yaw``.
+
+Positional numbers may be negative (``rehabpm ik 0 0.635 -0.1 0``): click would
+read ``-0.1`` as an option, so the commands that take numbers use
+:class:`_NumbersCommand`, which hands the parser the positional tokens behind
+a ``--`` separator.
+
+Expected failures (an unreachable pose, a broken robot file, a value that is
+not a number or not finite, a file that cannot be written) print one line ``error: ...`` on
+stderr and exit with code 2; ``fk`` exits with 1 when Newton-Raphson does not
+converge.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import math
+import re
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+from typer.core import TyperCommand
+
+from rehabpm.geometry import Geometry, GeometryFileError, robot_file
+from rehabpm.kinematics import KinematicsError, Status, forward, inverse, inverse_full
+from rehabpm.kinematics._core import JOINT_NAMES, POSE_NAMES, POSE_UNITS
+
+__all__ = ["app"]
+
+DEFAULT_ROBOT = "paper"
+EXIT_NOT_CONVERGED = 1
+EXIT_ERROR = 2
+
+
+# --------------------------------------------------------------------------- #
+# Parsing: negative positional numbers, numbers, robots
+# --------------------------------------------------------------------------- #
+
+_NEGATIVE_NUMBER = re.compile(r"-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|-(inf|infinity|nan)", re.I)
+
+
+def _positionals_last(params: Sequence[object], args: Sequence[str]) -> list[str]:
+    """``args`` with the positional tokens moved behind ``--``, in their order.
+
+    A token is an option if it starts with ``-`` and is not a negative number
+    (``-0.1``, ``-1e-3``, ``-.5``); an option known to take values keeps its
+    next ``nargs`` tokens, so ``--guess -0.1 0.6 0 0`` stays together (and
+    ``--guess=-0.1 0.6 0 0``).
+    Unknown options stay options, so click still reports them. Options are
+    order-independent and positionals keep their order, so the meaning is
+    unchanged.
+    """
+    arity: dict[str, int] = {}
+    for param in params:
+        if getattr(param, "param_type_name", None) != "option":
+            continue
+        takes = 0 if (getattr(param, "is_flag", False) or getattr(param, "count", False)) else 1
+        for name in (*param.opts, *param.secondary_opts):
+            arity[name] = takes * max(param.nargs, 1)
+    options: list[str] = []
+    positionals: list[str] = []
+    tokens = iter(args)
+    for token in tokens:
+        if token == "--":
+            positionals.extend(tokens)
+            break
+        name = token.split("=", 1)[0]
+        is_option = token.startswith("-") and len(token) > 1
+        if is_option and not (_NEGATIVE_NUMBER.fullmatch(token) and name not in arity):
+            options.append(token)
+            need = arity.get(name, 0) - (1 if "=" in token and name in arity else 0)
+            values = list(itertools.islice(tokens, need))
+            if len(values) < need:
+                # Else the "--" added below would be taken as the missing value.
+                total = arity[name]
+                raise typer.BadParameter(
+                    f"takes {total} values, got {total - need + len(values)}", param_hint=name
+                )
+            options.extend(values)
+        else:
+            positionals.append(token)
+    return [*options, "--", *positionals] if positionals else options
+
+
+class _NumbersCommand(TyperCommand):
+    """A command whose positional arguments are numbers, possibly negative (see the module doc).
+
+    A value that is not a number is reported like the other expected errors
+    (one ``error:`` line, exit code 2), not as a usage panel.
+    """
+
+    def parse_args(self, ctx, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, _positionals_last(self.get_params(ctx), args))
+        except typer.BadParameter as exc:
+            _print_error(f"{exc.format_message()} (see '{ctx.command_path} --help')")
+            raise typer.Exit(EXIT_ERROR) from None
+
+
+def _bundled_robots() -> list[str]:
+    try:
+        folder = robot_file(DEFAULT_ROBOT).parent
+    except GeometryFileError:
+        return []
+    return sorted(path.stem for path in folder.glob("*.toml"))
+
+
+def _load_robot(robot: str | None) -> tuple[Geometry, Path]:
+    """The geometry named by ``--robot``: a file path, or the name of a bundled robot."""
+    if robot is None:
+        path = robot_file(DEFAULT_ROBOT)
+        return Geometry.load(path), path
+    path = Path(robot)
+    if not path.exists() and path.parent == Path(".") and path.suffix in ("", ".toml"):
+        try:
+            path = robot_file(robot)
+        except GeometryFileError:
+            raise GeometryFileError(
+                f"{robot}: no such file, and no bundled robot of that name "
+                f"(bundled: {', '.join(_bundled_robots()) or 'none found'})"
+            ) from None
+    return Geometry.load(path), path
+
+
+@contextlib.contextmanager
+def _errors_to_exit() -> Iterator[None]:
+    """Turn the expected failures into ``error: <one line>`` on stderr and exit code 2."""
+    try:
+        yield
+    except (KinematicsError, GeometryFileError, OSError) as exc:
+        text = str(exc)
+        if isinstance(exc, OSError) and exc.filename is not None:
+            text = f"{exc.filename}: {exc.strerror or exc}"
+        _print_error(text)
+        raise typer.Exit(EXIT_ERROR) from None
+
+
+def _print_error(text: str) -> None:
+    """``error: <text>`` on stderr, on one line (a multi-line message is joined with "; ")."""
+    one_line = "; ".join(part.strip() for part in text.splitlines() if part.strip())
+    _stderr.print(f"error: {one_line}", markup=False, highlight=False, soft_wrap=True)
+
+
+# --------------------------------------------------------------------------- #
+# Output
+# --------------------------------------------------------------------------- #
+
+_stdout = Console(highlight=False)
+_stderr = Console(stderr=True, highlight=False)
+
+
+def _print_json(payload: dict[str, object]) -> None:
+    # typer.echo, not rich: the JSON must reach stdout byte for byte.
+    typer.echo(json.dumps(payload, indent=2))
+
+
+def _named(values: Sequence[float], names: Sequence[str]) -> dict[str, float]:
+    return {name: float(value) for name, value in zip(names, values, strict=True)}
+
+
+def _fixed(value: float, digits: int = 9) -> str:
+    """``value`` with ``digits`` decimals, without the sign of a value that rounds to zero."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
+def _table(title: str, *columns: str) -> Table:
+    table = Table(title=title, title_justify="left", min_width=len(title))
+    for column in columns:
+        table.add_column(column, justify="right" if column in ("value", "deg") else "left")
+    return table
+
+
+def _pose_table(title: str, pose: Sequence[float]) -> Table:
+    table = _table(title, "pose", "value", "unit", "deg")
+    for name, value, unit in zip(POSE_NAMES, pose, POSE_UNITS, strict=True):
+        degrees = _fixed(math.degrees(value), 4) if unit == "rad" else ""
+        table.add_row(name, _fixed(value), unit, degrees)
+    return table
+
+
+def _q_table(title: str, q: Sequence[float]) -> Table:
+    table = _table(title, "joint", "value", "unit")
+    for name, value in zip(JOINT_NAMES, q, strict=True):
+        table.add_row(name, _fixed(value), "m")
+    return table
+
+
+def _full_joints(geometry: Geometry, pose: np.ndarray) -> dict[str, float]:
+    """Every joint coordinate by name: ``q11 .. q36`` (UPS limbs, table 1), ``q41 .. q44`` (RPU)."""
+    joints = inverse_full(geometry, pose)
+    named = {
+        f"q{limb + 1}{j + 1}": float(joints.ups[limb, j]) for limb in range(3) for j in range(6)
+    }
+    named.update({f"q4{j + 1}": float(joints.rpu[j]) for j in range(4)})
+    return named
+
+
+def _joint_unit(name: str) -> str:
+    return "m" if name in JOINT_NAMES else "rad"
+
+
+def _full_table(title: str, joints: dict[str, float]) -> Table:
+    table = _table(title, "limb", "joint", "value", "unit")
+    for name, value in joints.items():
+        limb = name[1]
+        kind = "RPU" if limb == "4" else "UPS"
+        table.add_row(f"{limb} ({kind})", name, _fixed(value), _joint_unit(name))
+    return table
+
+
+def _forward_payload(geometry: Geometry, q: np.ndarray, guess: np.ndarray | None) -> dict:
+    result = forward(geometry, q, guess)
+    return {
+        "q": _named(q, JOINT_NAMES),
+        "guess": None if guess is None else _named(guess, POSE_NAMES),
+        "pose": _named(result.pose, POSE_NAMES),
+        "converged": bool(result.converged),
+        "iterations": int(result.iterations),
+        "residual_m": float(result.residual),
+        "status": Status(int(result.status)).name,
+    }
+
+
+def _print_forward(robot: str, payload: dict) -> None:
+    _stdout.print(_pose_table(f"forward kinematics, robot '{robot}'", payload["pose"].values()))
+    _stdout.print(
+        f"converged: {payload['converged']}   iterations: {payload['iterations']}   "
+        f"residual: {payload['residual_m']:.3e} m   status: {payload['status']}",
+        soft_wrap=True,
+    )
+
+
+# --------------------------------------------------------------------------- #
+# Commands
+# --------------------------------------------------------------------------- #
+
+app = typer.Typer(
+    name="rehabpm",
+    help="Kinematics and workspace of the 3UPS+RPU rehabilitation manipulator (SI units).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+
+RobotOption = Annotated[
+    str | None,
+    typer.Option(
+        "--robot",
+        metavar="FILE",
+        help="Robot description (TOML) or a bundled robot's name, e.g. upv_lab_config1. "
+        "Default: the paper's robot.",
+        show_default=False,
+    ),
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
+
+
+@app.command(cls=_NumbersCommand)
+def ik(
+    x: Annotated[float, typer.Argument(metavar="X", help="Platform centre x, m.")],
+    z: Annotated[float, typer.Argument(metavar="Z", help="Platform centre z, m.")],
+    pitch: Annotated[float, typer.Argument(metavar="PITCH", help="Pitch θ, rad.")],
+    yaw: Annotated[float, typer.Argument(metavar="YAW", help="Yaw ψ, rad.")],
+    robot: RobotOption = None,
+    as_json: JsonOption = False,
+    full: Annotated[
+        bool, typer.Option("--full", help="Also print every passive joint coordinate.")
+    ] = False,
+) -> None:
+    """Inverse kinematics: actuated lengths q (m) of the pose X Z PITCH YAW."""
+    with _errors_to_exit():
+        pose = np.array([x, z, pitch, yaw])
+        geometry, _ = _load_robot(robot)
+        q = inverse(geometry, pose)
+        joints = _full_joints(geometry, pose) if full else None
+    if as_json:
+        payload: dict[str, object] = {
+            "robot": geometry.name,
+            "pose": _named(pose, POSE_NAMES),
+            "q": _named(q, JOINT_NAMES),
+        }
+        if joints is not None:
+            payload["joints"] = joints
+        _print_json(payload)
+        return
+    _stdout.print(_q_table(f"inverse kinematics, robot '{geometry.name}'", q))
+    if joints is not None:
+        _stdout.print(_full_table("every joint coordinate (tables 1 and 2)", joints))
+
+
+@app.command(cls=_NumbersCommand)
+def fk(
+    q13: Annotated[float, typer.Argument(metavar="Q13", help="Length of UPS limb 1, m.")],
+    q23: Annotated[float, typer.Argument(metavar="Q23", help="Length of UPS limb 2, m.")],
+    q33: Annotated[float, typer.Argument(metavar="Q33", help="Length of UPS limb 3, m.")],
+    q42: Annotated[float, typer.Argument(metavar="Q42", help="Length of the RPU limb, m.")],
+    robot: RobotOption = None,
+    guess: Annotated[
+        tuple[float, float, float, float] | None,
+        typer.Option(
+            "--guess",
+            metavar="X Z PITCH YAW",
+            help="Start Newton-Raphson here (m, rad). Default: follow the home working mode.",
+            show_default=False,
+        ),
+    ] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Forward kinematics: the pose of the lengths Q13 Q23 Q33 Q42 (m); exit 1 if not converged."""
+    with _errors_to_exit():
+        q = np.array([q13, q23, q33, q42])
+        start = None if guess is None else np.array(guess)
+        geometry, _ = _load_robot(robot)
+        payload = _forward_payload(geometry, q, start)
+    if as_json:
+        _print_json({"robot": geometry.name, **payload})
+    else:
+        _print_forward(geometry.name, payload)
+    if not payload["converged"]:
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _print_summary(summary) -> None:
+    table = _table(f"workspace of robot '{summary.robot}'", "quantity", "value")
+    table.add_row("reachable share, (a) x-z slice", f"{summary.reachable_fraction_x_z:.3f}")
+    table.add_row(
+        "reachable share, (b) yaw-pitch slice", f"{summary.reachable_fraction_yaw_pitch:.3f}"
+    )
+    table.add_row("reachable share, (c) x-pitch slice", f"{summary.reachable_fraction_x_pitch:.3f}")
+    table.add_row(
+        "det J sign changes in yaw (rad), pitch = 0",
+        ", ".join(f"{v:+.4f}" for v in summary.yaw_crossings_rad) or "none",
+    )
+    table.add_row(
+        "det J sign changes in pitch (rad), yaw = 0",
+        ", ".join(f"{v:+.4f}" for v in summary.pitch_crossings_rad) or "none",
+    )
+    table.caption = (
+        f"sign changes on lines through x = {summary.line_x_m:g} m, z = {summary.line_z_m:g} m"
+    )
+    table.caption_justify = "left"
+    _stdout.print(table)
+    _stdout.print(f"wrote {summary.path}")
+
+
+@app.command()
+def workspace(
+    robot: RobotOption = None,
+    out: Annotated[
+        Path, typer.Option("--out", metavar="FILE.png", help="PNG file to write.")
+    ] = Path("workspace.png"),
+    resolution: Annotated[
+        int | None,
+        typer.Option(
+            "--resolution",
+            min=11,
+            help="Samples per axis of each slice. Default: the report's (201).",
+            show_default=False,
+        ),
+    ] = None,
+    as_json: JsonOption = False,
+) -> None:
+    """Plot three workspace slices with the det J = 0 surfaces and print their summary."""
+    from rehabpm.reports.workspace_plot import plot_workspace  # matplotlib: only when needed
+
+    with _errors_to_exit():
+        geometry, _ = _load_robot(robot)
+        options = {} if resolution is None else {"resolution": resolution}
+        summary = plot_workspace(geometry, out, **options)
+    if as_json:
+        _print_json(summary.to_dict())
+    else:
+        _print_summary(summary)
+
+
+@app.command()
+def demo(
+    robot: RobotOption = None,
+    out: Annotated[
+        Path, typer.Option("--out", metavar="DIR", help="Folder for the demo's files.")
+    ] = Path("out/demo"),
+) -> None:
+    """IK and FK of the robot's home pose, and its workspace figure in DIR/workspace.png."""
+    from rehabpm.reports.workspace_plot import plot_workspace
+
+    with _errors_to_exit():
+        geometry, path = _load_robot(robot)
+        home = geometry.home_pose
+        q = inverse(geometry, home)
+        payload = _forward_payload(geometry, q, None)
+        out.mkdir(parents=True, exist_ok=True)
+        summary = plot_workspace(geometry, out / "workspace.png")
+    _stdout.print(f"robot '{geometry.name}' from {path}")
+    _stdout.print(_pose_table("home pose", home))
+    _stdout.print(_q_table("inverse kinematics of the home pose", q))
+    _print_forward(geometry.name, payload)
+    error = np.max(np.abs(np.fromiter(payload["pose"].values(), float) - home))
+    _stdout.print(f"round trip IK -> FK: largest |pose - home| = {error:.3e} (m, rad)")
+    _print_summary(summary)

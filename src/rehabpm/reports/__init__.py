@@ -1,0 +1,1 @@
+"""Reports: figures and summaries built on the kinematics (matplotlib lives only here)."""
