@@ -152,6 +152,8 @@ class _Scalars(NamedTuple):
 
     base: tuple[tuple[float, float, float], ...]
     platform: tuple[tuple[float, float, float], ...]
+    limbs: tuple[tuple[float, ...], ...]
+    """Per UPS limb ``(ax, ay, az, bx, by, bz)``: platform point, then base point."""
     x4: float
     q_min: tuple[float, float, float, float]
     q_max: tuple[float, float, float, float]
@@ -276,9 +278,12 @@ class Geometry:
     @cached_property
     def scalars(self) -> _Scalars:
         """Plain-float copy used by the scalar fast paths."""
+        base = tuple(tuple(float(v) for v in row) for row in self.p_f_A0)
+        platform = tuple(tuple(float(v) for v in row) for row in self.p_m_a)
         return _Scalars(
-            base=tuple(tuple(float(v) for v in row) for row in self.p_f_A0),
-            platform=tuple(tuple(float(v) for v in row) for row in self.p_m_a),
+            base=base,
+            platform=platform,
+            limbs=tuple((*a, *b) for a, b in zip(platform, base, strict=True)),
             x4=self.x4_m,
             q_min=tuple(float(v) for v in self.q_min_m),
             q_max=tuple(float(v) for v in self.q_max_m),

@@ -115,9 +115,7 @@ def _reduced_step(s, q, qq, x, z, th, ps, cos, sin, sqrt, maximum, tol=None):
     f4 = rho2 - qq[3]
     residual = abs(f4) / (rho + q[3])
     legs = []
-    for i in range(3):
-        ax, ay, az = s.platform[i]
-        bx, by, bz = s.base[i]
+    for i, (ax, ay, az, bx, by, bz) in enumerate(s.limbs):
         u = ax * cp - ay * sp
         v = ax * sp + ay * cp
         lx = x + ct * u + st * az - bx

@@ -71,27 +71,27 @@ def _inverse_one(g: Geometry, x: float, z: float, pitch: float, yaw: float) -> l
     ct, st = math.cos(pitch), math.sin(pitch)
     cp, sp = math.cos(yaw), math.sin(yaw)
     cos_u, cos_s = s.cos_universal_max, s.cos_spherical_max
-    q = [0.0, 0.0, 0.0, 0.0]
-    for i in range(3):
-        ax, ay, az = s.platform[i]
-        bx, by, bz = s.base[i]
+    q_min, q_max = s.q_min, s.q_max
+    sqrt = math.sqrt
+    q = []
+    for i, (ax, ay, az, bx, by, bz) in enumerate(s.limbs):
         u = ax * cp - ay * sp
         lx = x + ct * u + st * az - bx
         ly = ax * sp + ay * cp - by
         lz = z - st * u + ct * az - bz
-        length = math.sqrt(lx * lx + ly * ly + lz * lz)
-        if not s.q_min[i] <= length <= s.q_max[i]:
+        length = sqrt(lx * lx + ly * ly + lz * lz)
+        if not q_min[i] <= length <= q_max[i]:
             return None
         if lz < cos_u * length or lx * st + lz * ct < cos_s * length:
             return None
-        q[i] = length
+        q.append(length)
     dx = x - s.x4
     q4 = math.hypot(dx, z)
-    if not s.q_min[3] <= q4 <= s.q_max[3]:
+    if not q_min[3] <= q4 <= q_max[3]:
         return None
     if z < cos_u * q4 or dx * st + z * ct < cos_u * q4:
         return None
-    q[3] = q4
+    q.append(q4)
     return q
 
 
