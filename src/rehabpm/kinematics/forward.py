@@ -7,9 +7,9 @@ eqs. 10-13 re-derived for ``R_f_m = Ry(pitch) Rz(yaw)``)
     Phi_4(p) = (x - x4)^2 + z^2 - q42^2 = 0
 
 with the analytic Jacobian ``dPhi/dp = 2 diag(q) J`` (see ``jacobian.py``).
-The 4x4 Newton system is solved exactly by eliminating with the sparse
-fourth row (it only involves ``x`` and ``z``) and Cramer's rule on the
-remaining 3x3 block: no general solver, no allocation on the scalar path.
+The 4x4 Newton system is solved exactly with the sparse fourth row (it only
+involves ``x`` and ``z``) and Cramer's rule on the remaining 3x3 block: no
+general linear solver, and no numpy call on the single-sample path.
 
 The forward problem has several solutions (assembly modes). With a
 ``guess`` Newton converges to the one nearest the guess (a control loop
@@ -491,6 +491,10 @@ def forward_full(
     if not np.all(np.isfinite(qs)):
         raise InvalidInputError("forward_full: q holds NaN or infinite values", Status.NOT_FINITE)
     start = geometry.home_pose if guess is None else as_samples(guess, "forward_full: guess", ())
+    if not np.all(np.isfinite(start)):
+        raise InvalidInputError(
+            "forward_full: guess holds NaN or infinite values", Status.NOT_FINITE
+        )
     start = np.broadcast_to(start, qs.shape)
     joints = inverse_full(geometry, start, check_limits=False)
     u = np.concatenate(

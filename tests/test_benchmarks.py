@@ -1,0 +1,43 @@
+"""The benchmark scripts run and their answer checks pass (timings are not judged here)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import UPV_LAB
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_kinematics_benchmark_quick_run(tmp_path: Path) -> None:
+    if not UPV_LAB.is_dir():
+        pytest.skip(f"UPV lab data not found in {UPV_LAB}")
+    out = tmp_path / "kinematics.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "benchmarks" / "bench_kinematics.py"),
+            "--quick",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = json.loads(out.read_text())
+    assert report["checks"]["ok"] and not report["checks"]["failures"]
+    assert len(report["checks"]["items"]) >= 15
+    assert {case["id"] for case in report["cases"]} >= {"inverse_batch", "forward_batch_guess"}
+    for case in report["cases"]:
+        assert case["median"] > 0
