@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import given
+from hypothesis import strategies as st
 
 from rehabpm.geometry import Geometry
 from rehabpm.kinematics import (
@@ -44,10 +45,10 @@ def test_rotation_is_pitch_then_yaw() -> None:
 
 
 @pytest.mark.parametrize("name", sorted(HOME_REGIONS))
-@given(data=poses_in_home_region("paper"))
-def test_scalar_matches_matrix_reference(name: str, data: np.ndarray) -> None:
+@given(data=st.data())
+def test_scalar_matches_matrix_reference(name: str, data: st.DataObject) -> None:
     g = geometry(name)
-    pose = data if name == "paper" else data * [2.0, 1.0, 1.0, 2.0] + [0, 0.01, 0, 0]
+    pose = data.draw(poses_in_home_region(name))
     try:
         q = inverse(g, pose)
     except UnreachableError:

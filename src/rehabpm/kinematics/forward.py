@@ -9,7 +9,7 @@ eqs. 10-13 re-derived for ``R_f_m = Ry(pitch) Rz(yaw)``)
 with the analytic Jacobian ``dPhi/dp = 2 diag(q) J`` (see ``jacobian.py``).
 The 4x4 Newton system is solved exactly with the sparse fourth row (it only
 involves ``x`` and ``z``) and Cramer's rule on the remaining 3x3 block: no
-general linear solver, and no numpy call on the single-sample path.
+general linear solver, and no numpy call inside the single-sample iteration.
 
 The forward problem has several solutions (assembly modes). With a
 ``guess`` Newton converges to the one nearest the guess (a control loop
