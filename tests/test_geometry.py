@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -115,27 +116,15 @@ def test_unreadable_and_non_toml_files(tmp_path) -> None:
         Geometry.load(bad)
 
 
-def test_direct_construction_validates() -> None:
-    g = Geometry.paper()
-    with pytest.raises(ValueError, match="p_f_A0: expected shape"):
-        Geometry(
-            p_f_A0=np.zeros((2, 3)),
-            p_m_a=g.p_m_a,
-            x4_m=0.0,
-            q_min_m=g.q_min_m,
-            q_max_m=g.q_max_m,
-            universal_max_rad=1.0,
-            spherical_max_rad=0.5,
-            home_pose=g.home_pose,
-        )
-    with pytest.raises(ValueError, match="finite"):
-        Geometry(
-            p_f_A0=g.p_f_A0,
-            p_m_a=np.full((3, 3), np.nan),
-            x4_m=0.0,
-            q_min_m=g.q_min_m,
-            q_max_m=g.q_max_m,
-            universal_max_rad=1.0,
-            spherical_max_rad=0.5,
-            home_pose=g.home_pose,
-        )
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"p_f_A0": np.zeros((2, 3))}, "p_f_A0: expected shape"),
+        ({"p_m_a": np.full((3, 3), np.nan)}, "finite"),
+        ({"q_min_m": np.full(4, 1.0)}, "must be below q_max_m"),
+        ({"spherical_max_rad": 0.0}, r"spherical_max_rad: expected a value in \(0, pi\]"),
+    ],
+)
+def test_direct_construction_validates(change: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(Geometry.paper(), **change)
