@@ -139,15 +139,10 @@ def test_never_reports_non_converged_as_converged() -> None:
     # Lengths inside every stroke that no pose can assemble (leg 1 long, leg 2 short
     # while the central leg holds the platform low): Newton must not claim success.
     impossible = np.array([0.93, 0.65, 0.93, 0.56])
-    result = forward(g, impossible)
-    assert not result.converged
-    assert result.status in (
-        Status.NOT_CONVERGED,
-        Status.SINGULAR,
-        Status.LEFT_WORKING_MODE,
-    )
-    if np.all(np.isfinite(result.pose)):
-        assert result.residual > forward_module.TOLERANCE_M or result.status != Status.OK
+    for guess in (None, g.home_pose):
+        result = forward(g, impossible, guess)
+        assert not result.converged and result.status == Status.NOT_CONVERGED
+        assert result.residual > 1e-3  # the last iterate is far from closing the legs
 
 
 def test_bad_input() -> None:

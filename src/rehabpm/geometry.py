@@ -150,8 +150,6 @@ def robot_file(name: str) -> Path:
 class _Scalars(NamedTuple):
     """Plain-float copy of a geometry for the scalar fast paths (no numpy overhead)."""
 
-    base: tuple[tuple[float, float, float], ...]
-    platform: tuple[tuple[float, float, float], ...]
     limbs: tuple[tuple[float, ...], ...]
     """Per UPS limb ``(ax, ay, az, bx, by, bz)``: platform point, then base point."""
     x4: float
@@ -281,8 +279,6 @@ class Geometry:
         base = tuple(tuple(float(v) for v in row) for row in self.p_f_A0)
         platform = tuple(tuple(float(v) for v in row) for row in self.p_m_a)
         return _Scalars(
-            base=base,
-            platform=platform,
             limbs=tuple((*a, *b) for a, b in zip(platform, base, strict=True)),
             x4=self.x4_m,
             q_min=tuple(float(v) for v in self.q_min_m),

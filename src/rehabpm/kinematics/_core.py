@@ -151,16 +151,24 @@ def transform_f_m(pose: np.ndarray) -> np.ndarray:
     return T
 
 
-def leg_vectors(geometry: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Leg vectors of the three UPS limbs and their pose derivatives.
+def leg_vectors(geometry: Geometry, pose: np.ndarray) -> np.ndarray:
+    """Leg vectors of the three UPS limbs, ``(..., 3, 3)``.
 
-    Args:
-        pose: ``(..., 4)`` poses.
-
-    Returns:
-        ``L`` of shape ``(..., 3, 3)``: ``L[..., i, :] = p_f_m + R_f_m a_i - A0_i``
-        in ``{f}``, m; and ``dL`` of shape ``(..., 3, 3, 4)``: ``dL/dpose``.
+    ``L[..., i, :] = p_f_m + R_f_m a_i - A0_i`` in ``{f}``, m, for poses ``(..., 4)``.
     """
+    return _legs(geometry, pose, derivatives=False)[0]
+
+
+def leg_vectors_and_derivatives(
+    geometry: Geometry, pose: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``L`` as :func:`leg_vectors` and ``dL/dpose`` of shape ``(..., 3, 3, 4)``."""
+    return _legs(geometry, pose, derivatives=True)
+
+
+def _legs(
+    geometry: Geometry, pose: np.ndarray, *, derivatives: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
     x, z, pitch, yaw = (pose[..., k] for k in range(4))
     ct, st = np.cos(pitch)[..., None], np.sin(pitch)[..., None]
     cp, sp = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
@@ -172,6 +180,8 @@ def leg_vectors(geometry: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.nd
     L[..., 0] = x[..., None] + ct * u + st * az - geometry.p_f_A0[:, 0]
     L[..., 1] = v - geometry.p_f_A0[:, 1]
     L[..., 2] = z[..., None] - st * u + ct * az - geometry.p_f_A0[:, 2]
+    if not derivatives:
+        return L, None
     dL = np.zeros((*pose.shape[:-1], 3, 3, 4))
     dL[..., 0, 0] = 1.0
     dL[..., 2, 1] = 1.0
@@ -186,7 +196,7 @@ def leg_vectors(geometry: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def actuated_from_pose(geometry: Geometry, pose: np.ndarray) -> np.ndarray:
     """Closed-form ``q = (q13, q23, q33, q42)`` for poses ``(..., 4)``; no checks."""
-    L, _ = leg_vectors(geometry, pose)
+    L = leg_vectors(geometry, pose)
     q = np.empty(pose.shape)
     q[..., :3] = np.sqrt(np.einsum("...ij,...ij->...i", L, L))
     q[..., 3] = np.hypot(pose[..., 0] - geometry.x4_m, pose[..., 1])
@@ -200,7 +210,7 @@ def limit_status(geometry: Geometry, pose: np.ndarray, q: np.ndarray) -> np.ndar
     cones (UPS legs from ``Z_f``; central R joint from ``Z_f``; central U joint
     from ``Z_m``), spherical joint cones (UPS legs from ``Z_m``).
     """
-    L, _ = leg_vectors(geometry, pose)
+    L = leg_vectors(geometry, pose)
     status = np.full(pose.shape[:-1], Status.OK, dtype=np.int8)
     pitch = pose[..., 2]
     n_f = np.stack([np.sin(pitch), np.zeros_like(pitch), np.cos(pitch)], axis=-1)  # Z_m in {f}
@@ -229,7 +239,7 @@ def limit_violation_message(geometry: Geometry, pose: np.ndarray, q: np.ndarray)
     for name, value, lo, hi in zip(JOINT_NAMES, q, geometry.q_min_m, geometry.q_max_m, strict=True):
         if not lo <= value <= hi:
             reasons.append(f"{name} = {value:.6f} m is outside its stroke [{lo}, {hi}] m")
-    L, _ = leg_vectors(geometry, pose)
+    L = leg_vectors(geometry, pose)
     pitch = pose[2]
     n_f = np.array([math.sin(pitch), 0.0, math.cos(pitch)])
     u_max = math.degrees(geometry.universal_max_rad)
@@ -250,3 +260,14 @@ def limit_violation_message(geometry: Geometry, pose: np.ndarray, q: np.ndarray)
     if cu > u_max:
         reasons.append(f"central U joint at {cu:.1f} deg > {u_max:.1f} deg")
     return "; ".join(reasons) or "no limit violated"
+
+
+def unreachable_pose_error(what: str, geometry: Geometry, pose: np.ndarray) -> UnreachableError:
+    """The error a scalar call raises for one pose ``(4,)`` outside a limit, saying which."""
+    q = actuated_from_pose(geometry, pose)
+    status = Status(int(limit_status(geometry, pose, q)))
+    return UnreachableError(
+        f"{what}: pose {describe_sample(pose, POSE_NAMES)} is not reachable "
+        f"({status.name}): {limit_violation_message(geometry, pose, q)}",
+        status,
+    )

@@ -33,13 +33,14 @@ import numpy as np
 from rehabpm.geometry import Geometry
 from rehabpm.kinematics._core import (
     JOINT_NAMES,
+    POSE_NAMES,
     InvalidInputError,
     Status,
     UnreachableError,
     actuated_from_pose,
     as_samples,
     describe_sample,
-    leg_vectors,
+    leg_vectors_and_derivatives,
     scalar_floats,
 )
 
@@ -96,7 +97,8 @@ def _reduced_step(s, q, qq, x, z, th, ps, cos, sin, sqrt, maximum, tol=None):
     numpy arrays (``np.cos``, ``np.maximum``). ``s`` is ``Geometry.scalars``;
     ``q``/``qq`` the target lengths and their squares, indexable by limb. With a
     float ``tol`` (scalar path) it returns right after the residual when that is
-    within ``tol``, and the step fields are ``None``.
+    within ``tol`` (step fields ``None``), and with a zero step when ``det3`` is
+    below ``SINGULAR_PIVOT``; arrays (``tol=None``) always get the full step.
 
     The 4x4 system ``A d = -Phi / 2`` (``A = dPhi/dp / 2``) is solved exactly:
     its fourth row ``(x - x4, z, 0, 0)`` fixes the (x, z) step along the central
@@ -403,7 +405,7 @@ def forward(
         _check_stroke_one(geometry, one)
         if guess is None:
             return _forward_one_from_home(geometry, one, tol, max_iterations)
-        start = scalar_floats(guess, "forward: guess", ("x", "z", "pitch", "yaw"))
+        start = scalar_floats(guess, "forward: guess", POSE_NAMES)
         if start is None:
             raise InvalidInputError(
                 f"forward: guess must be one pose (4,) for one q, got {guess!r}", Status.NOT_FINITE
@@ -413,7 +415,7 @@ def forward(
     qs = as_samples(q, "forward: q", JOINT_NAMES)
     if qs.ndim == 1:
         return forward(geometry, qs, guess, tol=tol, max_iterations=max_iterations)
-    g0 = None if guess is None else as_samples(guess, "forward: guess", ("x", "z", "pitch", "yaw"))
+    g0 = None if guess is None else as_samples(guess, "forward: guess", POSE_NAMES)
     if g0 is not None:
         try:
             np.broadcast_shapes(g0.shape, qs.shape)
@@ -442,7 +444,7 @@ def _full_residual_and_jacobian(
     For the RPU limb, eq. (4): ``x - x4 = -q42 sin q41``, ``z = q42 cos q41``.
     """
     pose = u[..., 7:]
-    L, dL = leg_vectors(g, pose)
+    L, dL = leg_vectors_and_derivatives(g, pose)
     F = np.empty((*u.shape[:-1], 11))
     J = np.zeros((*u.shape[:-1], 11, 11))
     for i in range(3):
@@ -490,7 +492,11 @@ def forward_full(
     single = qs.ndim == 1
     if not np.all(np.isfinite(qs)):
         raise InvalidInputError("forward_full: q holds NaN or infinite values", Status.NOT_FINITE)
-    start = geometry.home_pose if guess is None else as_samples(guess, "forward_full: guess", ())
+    start = (
+        geometry.home_pose
+        if guess is None
+        else as_samples(guess, "forward_full: guess", POSE_NAMES)
+    )
     if not np.all(np.isfinite(start)):
         raise InvalidInputError(
             "forward_full: guess holds NaN or infinite values", Status.NOT_FINITE

@@ -22,12 +22,10 @@ from rehabpm.kinematics._core import (
     POSE_NAMES,
     Status,
     UnreachableError,
-    actuated_from_pose,
     as_samples,
-    describe_sample,
     limit_status,
-    limit_violation_message,
     scalar_floats,
+    unreachable_pose_error,
 )
 
 __all__ = ["InverseResult", "inverse"]
@@ -115,14 +113,7 @@ def inverse(geometry: Geometry, pose: object) -> np.ndarray | InverseResult:
     if one is not None:
         q = _inverse_one(geometry, *one)
         if q is None:
-            sample = np.array(one)
-            q_raw = actuated_from_pose(geometry, sample)
-            status = Status(int(limit_status(geometry, sample, q_raw)))
-            raise UnreachableError(
-                f"inverse: pose {describe_sample(one, POSE_NAMES)} is not reachable "
-                f"({status.name}): {limit_violation_message(geometry, sample, q_raw)}",
-                status,
-            )
+            raise unreachable_pose_error("inverse", geometry, np.array(one))
         return np.array(q)
     poses = as_samples(pose, "inverse: pose", POSE_NAMES)
     if poses.ndim == 1:  # one sample in a form the fast check did not take (e.g. float32)
@@ -165,9 +156,7 @@ def _inverse_chunk(
     np.cos(pose[:, 3], out=cp)
     np.sin(pose[:, 3], out=sp)
     ok[:] = True
-    for i in range(3):
-        ax, ay, az = s.platform[i]
-        bx, by, bz = s.base[i]
+    for i, (ax, ay, az, bx, by, bz) in enumerate(s.limbs):
         # u = ax cp - ay sp; L = (x + ct u + st az - bx, ax sp + ay cp - by, z - st u + ct az - bz)
         np.multiply(cp, ax, out=u)
         u -= np.multiply(sp, ay, out=t)

@@ -27,7 +27,7 @@ from rehabpm.kinematics._core import (
     KinematicsError,
     Status,
     as_samples,
-    leg_vectors,
+    leg_vectors_and_derivatives,
 )
 
 __all__ = [
@@ -57,7 +57,7 @@ def jacobian(geometry: Geometry, pose: object) -> np.ndarray:
         pose: ``(..., 4)`` poses ``(x, z, pitch, yaw)``, m and rad.
     """
     pose = _finite_samples(pose, "jacobian: pose")
-    L, dL = leg_vectors(geometry, pose)
+    L, dL = leg_vectors_and_derivatives(geometry, pose)
     lengths = np.sqrt(np.einsum("...ij,...ij->...i", L, L))
     J = np.zeros((*pose.shape[:-1], 4, 4))
     J[..., :3, :] = np.einsum("...ij,...ijk->...ik", L / lengths[..., None], dL)

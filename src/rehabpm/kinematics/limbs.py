@@ -29,15 +29,11 @@ from rehabpm.geometry import Geometry
 from rehabpm.kinematics._core import (
     POSE_NAMES,
     Status,
-    UnreachableError,
-    actuated_from_pose,
     as_samples,
-    describe_sample,
     leg_vectors,
     limit_status,
-    limit_violation_message,
     rotation_f_m,
-    transform_f_m,
+    unreachable_pose_error,
 )
 
 __all__ = [
@@ -168,7 +164,7 @@ def spherical_mounts(geometry: Geometry) -> np.ndarray:
     Chosen so that ``(q_i4, q_i5, q_i6) = (0, pi/2, 0)`` at the home pose.
     """
     home = geometry.home_pose
-    L, _ = leg_vectors(geometry, home)
+    L = leg_vectors(geometry, home)
     q1, q2, _ = _ups_universal(L)
     R_f_3 = R_F_0 @ _rotation_0_3(q1, q2)
     R_3_6 = _rotation_3_6(np.zeros(3), np.full(3, _HALF_PI), np.zeros(3))
@@ -210,7 +206,7 @@ def inverse_full(
     """
     poses = as_samples(pose, "inverse_full: pose", POSE_NAMES)
     with np.errstate(invalid="ignore"):
-        L, _ = leg_vectors(geometry, poses)
+        L = leg_vectors(geometry, poses)
         q1, q2, q3 = _ups_universal(L)
         R_f_3 = R_F_0 @ _rotation_0_3(q1, q2)
         R_f_m = rotation_f_m(poses[..., 2], poses[..., 3])
@@ -224,17 +220,12 @@ def inverse_full(
             [q41, np.hypot(dx, poses[..., 1]), poses[..., 2] + q41, -poses[..., 3]], axis=-1
         )
     if check_limits:
-        status = limit_status(geometry, poses, actuated_from_pose(geometry, poses))
+        q = np.concatenate([q3, rpu[..., 1:2]], axis=-1)
+        status = limit_status(geometry, poses, q)
+        if poses.ndim == 1 and status != Status.OK:
+            raise unreachable_pose_error("inverse_full", geometry, poses)
     else:
         status = np.full(poses.shape[:-1], Status.OK, dtype=np.int8)
-    if poses.ndim == 1 and check_limits and status != Status.OK:
-        code = Status(int(status))
-        q_raw = actuated_from_pose(geometry, poses)
-        raise UnreachableError(
-            f"inverse_full: pose {describe_sample(poses, POSE_NAMES)} is not reachable "
-            f"({code.name}): {limit_violation_message(geometry, poses, q_raw)}",
-            code,
-        )
     return JointCoordinates(ups=ups, rpu=rpu, status=status)
 
 
@@ -290,8 +281,3 @@ def limb_frames(geometry: Geometry, joints: JointCoordinates) -> LimbFrames:
         T_m_ups_end=_homogeneous(spherical_mounts(geometry), geometry.p_m_a),
         T_m_rpu_end=_homogeneous(R_M_4, np.zeros(3)),
     )
-
-
-def platform_transform(pose: object) -> np.ndarray:
-    """``T_f_m`` of poses ``(..., 4)``, ``(..., 4, 4)``."""
-    return transform_f_m(as_samples(pose, "platform_transform: pose", POSE_NAMES))

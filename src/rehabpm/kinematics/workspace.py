@@ -38,10 +38,6 @@ class WorkspaceMap:
         """Poses within every stroke and joint limit."""
         return self.status == Status.OK
 
-    def home_sign_region(self, home_det: float) -> np.ndarray:
-        """Reachable poses whose ``det J`` has the sign it has at home."""
-        return self.reachable & (np.sign(self.det) == np.sign(home_det))
-
 
 def _axis(values: object, name: str) -> np.ndarray:
     axis = np.atleast_1d(np.asarray(values, dtype=float))
