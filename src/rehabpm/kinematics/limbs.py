@@ -44,6 +44,7 @@ __all__ = [
     "dh_transform",
     "inverse_full",
     "limb_frames",
+    "spherical_angles",
 ]
 
 _HALF_PI = math.pi / 2
@@ -172,6 +173,19 @@ def spherical_mounts(geometry: Geometry) -> np.ndarray:
     return R_f_m.T @ R_f_3 @ R_3_6
 
 
+def spherical_angles(
+    geometry: Geometry, R_f_3: np.ndarray, R_f_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q_i4, q_i5, q_i6)`` of the three spherical joints, each ``(..., 3)``, rad.
+
+    Args:
+        R_f_3: ``(..., 3, 3, 3)`` orientation of each UPS rod's DH frame ``{3}`` in ``{f}``.
+        R_f_m: ``(..., 3, 3)`` platform orientation.
+    """
+    R_3_6 = np.swapaxes(R_f_3, -1, -2) @ (R_f_m[..., None, :, :] @ spherical_mounts(geometry))
+    return _spherical_from_rotation(R_3_6)
+
+
 @dataclass(frozen=True)
 class JointCoordinates:
     """All joint coordinates of the manipulator.
@@ -210,9 +224,7 @@ def inverse_full(
         q1, q2, q3 = _ups_universal(L)
         R_f_3 = R_F_0 @ _rotation_0_3(q1, q2)
         R_f_m = rotation_f_m(poses[..., 2], poses[..., 3])
-        R_m_6 = spherical_mounts(geometry)
-        R_3_6 = np.swapaxes(R_f_3, -1, -2) @ (R_f_m[..., None, :, :] @ R_m_6)
-        q4, q5, q6 = _spherical_from_rotation(R_3_6)
+        q4, q5, q6 = spherical_angles(geometry, R_f_3, R_f_m)
         ups = np.stack([q1, q2, q3, q4, q5, q6], axis=-1)
         dx = poses[..., 0] - geometry.x4_m
         q41 = np.arctan2(-dx, poses[..., 1])

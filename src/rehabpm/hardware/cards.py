@@ -1,0 +1,167 @@
+"""The I/O cards as the controller sees them: protocols and their pure arithmetic.
+
+The real robot has a PCI-1784-like quadrature counter card, a PCI-1720-like
+analog output card and digital I/O. The controller only ever talks to these
+protocols; the twin's simulated cards (:mod:`rehabpm.twin.twin`) and, later,
+drivers for the real cards implement them. The arithmetic that both must get
+exactly right (counts, wrap-around, DAC codes) lives here once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+__all__ = [
+    "AnalogOutput",
+    "CardError",
+    "DigitalIO",
+    "DigitalInputs",
+    "DigitalOutputs",
+    "EncoderCounter",
+    "IndexLatch",
+    "dac_codes",
+    "dac_volts",
+    "wrap_counts",
+]
+
+
+class CardError(ValueError):
+    """A card was asked for something it cannot do (wrong channel count, NaN, ...)."""
+
+
+@dataclass(frozen=True)
+class IndexLatch:
+    """What the counter card latched at each channel's last index pulse.
+
+    Attributes:
+        seen: ``(n,)`` bool: an index pulse arrived since the last :meth:`clear`.
+        counts: ``(n,)`` uint32 counter value at that pulse (0 where not seen).
+    """
+
+    seen: np.ndarray
+    counts: np.ndarray
+
+
+@dataclass(frozen=True)
+class DigitalOutputs:
+    """The digital outputs the controller drives (every one safe when False)."""
+
+    brake_release: bool = False
+    amplifier_enable: bool = False
+    watchdog: bool = False
+
+
+@dataclass(frozen=True)
+class DigitalInputs:
+    """The digital inputs the controller reads.
+
+    Attributes:
+        emergency_stop: the emergency-stop button is pressed (or its circuit open).
+        watchdog_ok: the watchdog relay is closed (amplifier enable and brake
+            release can reach the drives).
+    """
+
+    emergency_stop: bool
+    watchdog_ok: bool
+
+
+class EncoderCounter(Protocol):
+    """A quadrature counter card (PCI-1784-like): one up/down counter per axis."""
+
+    def read(self) -> np.ndarray:
+        """The counters as the card reports them, ``(n,)`` uint32 (wrapping at ``2**bits``)."""
+        ...
+
+    def preset(self, counts: np.ndarray) -> None:
+        """Load the counters with values ``(n,)`` (as the card's preset register does)."""
+        ...
+
+    def read_index(self) -> IndexLatch:
+        """The counter values latched at the last index pulse of each channel."""
+        ...
+
+    def clear_index(self) -> None:
+        """Forget the latched index pulses."""
+        ...
+
+
+class AnalogOutput(Protocol):
+    """An analog output card (PCI-1720-like): one held output per channel."""
+
+    def write(self, volts: np.ndarray) -> np.ndarray:
+        """Quantise ``(n,)`` volts to codes, output and hold them; returns the codes."""
+        ...
+
+    def read_back(self) -> np.ndarray:
+        """The voltages currently output, ``(n,)`` V (after quantisation)."""
+        ...
+
+
+class DigitalIO(Protocol):
+    """Digital outputs (brakes, amplifier enable, watchdog) and inputs (emergency stop)."""
+
+    def write(
+        self,
+        *,
+        brake_release: bool | None = None,
+        amplifier_enable: bool | None = None,
+        watchdog: bool | None = None,
+    ) -> None:
+        """Set the given outputs; outputs not given keep their value."""
+        ...
+
+    def read(self) -> DigitalInputs:
+        """The inputs."""
+        ...
+
+    def outputs(self) -> DigitalOutputs:
+        """The outputs as last written."""
+        ...
+
+
+# --------------------------------------------------------------------------- #
+# Arithmetic shared by simulated and real cards
+# --------------------------------------------------------------------------- #
+
+
+def wrap_counts(counts: np.ndarray, bits: int) -> np.ndarray:
+    """Integer counts (any sign, int64) as an up/down counter of ``bits`` bits reports them."""
+    return (
+        np.mod(np.asarray(counts, dtype=np.int64), 1 << bits)
+        .astype(np.uint64)
+        .astype(np.uint32 if bits <= 32 else np.uint64)
+    )
+
+
+def dac_codes(volts: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:
+    """Codes for ``volts`` on a DAC of ``bits`` bits over ``range_v`` (offset binary).
+
+    One code step is ``(hi - lo) / 2**bits``, so ``lo`` is code 0, a bipolar
+    range's 0 V is exactly code ``2**(bits - 1)``, and ``hi`` itself saturates
+    at the top code ``2**bits - 1`` (as on the card). Values are rounded to
+    the nearest code and saturate at 0 and the top code.
+
+    Raises:
+        CardError: a value is NaN or infinite (naming the channel); a card must
+            never be given one.
+    """
+    v = np.asarray(volts, dtype=float)
+    bad = ~np.isfinite(v)
+    if np.any(bad):
+        channel = int(np.flatnonzero(bad.ravel())[0])
+        raise CardError(
+            f"analog output: channel {channel} value {v.ravel()[channel]} is not finite"
+        )
+    lo, hi = range_v
+    top = (1 << bits) - 1
+    codes = np.rint((v - lo) * ((1 << bits) / (hi - lo)))
+    return np.clip(codes, 0, top).astype(np.int32)
+
+
+def dac_volts(codes: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:
+    """The voltage a DAC outputs for ``codes`` (inverse of :func:`dac_codes` on the grid)."""
+    lo, hi = range_v
+    return lo + np.asarray(codes, dtype=float) * ((hi - lo) / (1 << bits))

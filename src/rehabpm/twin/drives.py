@@ -1,0 +1,135 @@
+"""The drives of the twin: amplifier, DC motor, screw and brake, as equations.
+
+Everything here is pure numpy on ``(4,)`` arrays (one entry per actuator) so
+the twin's step loop calls it with preallocated arrays; MuJoCo integrates the
+mechanics (rotor inertia as the slide's ``armature``, friction as its
+``damping`` and ``frictionloss``), this module the electrics.
+
+Amplifier (the paper's): the DAC voltage sets a PWM duty ``|v| / v_full``
+(saturating at 100 %), the H-bridge applies ``duty * V_supply`` to the motor
+with the sign of ``v``. Averaged over a PWM period (tens of kHz, far above
+every other dynamics here) the motor sees that mean voltage. While enabled
+the bridge is driven in both quadrants (current may flow back to the supply:
+a motor at 0 V is a short, which brakes it); while disabled every switch is
+open and no current flows. The bridge's current regulation clamps the
+current at ``current_limit_a``.
+
+Motor (electrical): ``L di/dt = u - R i - k_e w``. Its time constant ``L/R``
+(0.27 ms for the RE 40) is shorter than the physics step, so it is integrated
+exactly over each step with ``u`` and ``w`` held (zero-order hold):
+``i+ = i_ss + (i - i_ss) exp(-h R / L)``, ``i_ss = (u - k_e w) / R``, which is
+stable for any step. Mechanical: torque ``k_t i``; rotor inertia, friction
+and load are the multibody model's.
+
+Transmission: ``w = G q_dot`` with ``G = 2 pi gear / lead`` rad/m; force at
+the joint ``F = eta G k_t i`` (constant efficiency in both directions).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rehabpm.robot import Amplifier, Drives, Motor
+
+__all__ = ["ElectricalModel", "FreeMotorResult", "bridge_voltage", "simulate_free_motor"]
+
+
+def bridge_voltage(
+    dac_v: np.ndarray, enabled: np.ndarray | bool, amplifier: Amplifier, out: np.ndarray
+) -> np.ndarray:
+    """Mean H-bridge output voltage for DAC voltages ``(n,)``, written into ``out``."""
+    np.multiply(dac_v, amplifier.supply_voltage_v / amplifier.full_duty_input_v, out=out)
+    np.clip(out, -amplifier.supply_voltage_v, amplifier.supply_voltage_v, out=out)
+    np.multiply(out, enabled, out=out)
+    return out
+
+
+@dataclass(frozen=True)
+class ElectricalModel:
+    """Exact one-step update of the motor current (zero-order hold on ``u`` and ``w``)."""
+
+    resistance_ohm: float
+    back_emf_v_s_per_rad: float
+    decay: float
+    """``exp(-h R / L)``: the fraction of the current's transient left after one step."""
+
+    @classmethod
+    def for_step(cls, motor: Motor, step_s: float) -> ElectricalModel:
+        R = motor.terminal_resistance_ohm
+        return cls(
+            resistance_ohm=R,
+            back_emf_v_s_per_rad=motor.back_emf_v_s_per_rad,
+            decay=math.exp(-step_s * R / motor.terminal_inductance_h),
+        )
+
+    def step(
+        self,
+        current_a: np.ndarray,
+        voltage_v: np.ndarray,
+        speed_rad_s: np.ndarray,
+        limit_a: float | np.ndarray,
+        scratch: np.ndarray,
+    ) -> None:
+        """Advance ``current_a`` (in place) over one step; ``scratch`` is a work array."""
+        # i_ss = (u - k_e w) / R
+        np.multiply(speed_rad_s, -self.back_emf_v_s_per_rad, out=scratch)
+        scratch += voltage_v
+        scratch *= 1.0 / self.resistance_ohm
+        # i+ = i_ss + (i - i_ss) decay
+        current_a -= scratch
+        current_a *= self.decay
+        current_a += scratch
+        np.clip(current_a, -limit_a, limit_a, out=current_a)
+
+
+def joint_force_per_amp(drives: Drives) -> np.ndarray:
+    """``eta G k_t``: force at each joint per ampere of motor current, N/A, ``(4,)``."""
+    return drives.screw_efficiency * drives.motor_rad_per_m * drives.motor.torque_constant_nm_per_a
+
+
+@dataclass(frozen=True)
+class FreeMotorResult:
+    """A motor run alone (no transmission) at a constant voltage."""
+
+    speed_rpm: float
+    current_a: float
+    torque_nm: float
+
+
+def simulate_free_motor(
+    motor: Motor,
+    voltage_v: float,
+    *,
+    duration_s: float,
+    step_s: float = 1e-4,
+    stalled: bool = False,
+) -> FreeMotorResult:
+    """Run the twin's motor equations on the bare rotor (inertia and own friction).
+
+    With ``stalled`` the shaft is held: the result's torque is the stall torque.
+    Used to check the model against the datasheet (no-load speed, stall torque).
+    """
+    electrical = ElectricalModel.for_step(motor, step_s)
+    current = np.zeros(1)
+    speed = np.zeros(1)
+    voltage = np.full(1, voltage_v)
+    scratch = np.zeros(1)
+    kt = motor.torque_constant_nm_per_a
+    friction = motor.friction_torque_nm
+    for _ in range(round(duration_s / step_s)):
+        electrical.step(current, voltage, speed, math.inf, scratch)
+        if stalled:
+            continue
+        torque = kt * current[0]
+        if speed[0] != 0.0 or abs(torque) > friction:
+            # Semi-implicit Euler on J dw/dt = k_t i - tau_f sign(w).
+            torque -= math.copysign(friction, speed[0] if speed[0] != 0.0 else torque)
+            speed[0] += step_s * torque / motor.rotor_inertia_kg_m2
+    return FreeMotorResult(
+        speed_rpm=float(speed[0] * 60.0 / (2.0 * math.pi)),
+        current_a=float(current[0]),
+        torque_nm=float(kt * current[0]),
+    )

@@ -1,0 +1,658 @@
+"""The digital twin: the MuJoCo model, its drives and the cards the controller sees.
+
+The controller's only way in is the cards: ``twin.encoder`` (counts),
+``twin.dac`` (volts in, 12-bit codes held), ``twin.dio`` (brake release,
+amplifier enable, watchdog; emergency-stop input). ``twin.state()`` is the
+truth, for tests, recordings and reports, never for the controller.
+
+One physics step (``TwinOptions.physics_step_s``):
+
+1. the amplifier turns the held DAC voltages into bridge voltages (zero
+   unless the amplifier is enabled and the watchdog relay is closed);
+2. the motor currents advance exactly over the step (:mod:`.drives`) and the
+   drive forces ``eta G k_t i`` go to MuJoCo's actuators;
+3. MuJoCo steps the multibody model (implicit-in-velocity integrator, the
+   loops closed by ``connect`` constraints);
+4. each brake holds or slips: an engaged brake locks its joint with a joint
+   equality while the force it transmits stays below its holding force;
+   above it the lock opens and the brake acts as dry friction of that force
+   until the joint stops, where it locks again.
+
+Only this module reads or writes MuJoCo data, through :class:`_Physics`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from rehabpm.hardware.cards import (
+    CardError,
+    DigitalInputs,
+    DigitalOutputs,
+    IndexLatch,
+    dac_codes,
+    dac_volts,
+    wrap_counts,
+)
+from rehabpm.kinematics import inverse_full
+from rehabpm.kinematics.limbs import JointCoordinates, spherical_angles
+from rehabpm.robot import Robot
+from rehabpm.twin.drives import ElectricalModel, bridge_voltage, joint_force_per_amp
+from rehabpm.twin.mjcf import ModelOptions, Names, build_mjcf
+
+__all__ = ["Twin", "TwinOptions", "TwinState"]
+
+N_AXES = 4
+N_UPS = 3
+STICK_SPEED_M_S = 1e-4
+"""A slipping brake locks again once its joint is slower than this."""
+
+
+@dataclass(frozen=True)
+class TwinOptions:
+    """Settings of the twin that are not properties of the robot.
+
+    Attributes:
+        physics_step_s: MuJoCo step; control periods must be multiples of it.
+        encoder_noise_counts: standard deviation of a zero-mean count error
+            added at each read (0: off). Rounded to whole counts.
+        output_delay_s: transport delay between a DAC write and the amplifier
+            input, a multiple of the step (0: off).
+        friction_variation: relative standard deviation of each axis's
+            friction, drawn at every ``reset`` (0: off).
+        model: numerical settings of the generated MJCF.
+    """
+
+    physics_step_s: float = 1e-3
+    encoder_noise_counts: float = 0.0
+    output_delay_s: float = 0.0
+    friction_variation: float = 0.0
+    model: ModelOptions = field(default_factory=ModelOptions)
+
+    def __post_init__(self) -> None:
+        for name in ("physics_step_s",):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"TwinOptions.{name}: expected a positive time, got {value}")
+        for name in ("encoder_noise_counts", "output_delay_s", "friction_variation"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"TwinOptions.{name}: expected a value >= 0, got {value}")
+        _steps(self.output_delay_s, self.physics_step_s, "TwinOptions.output_delay_s")
+
+
+def _steps(duration_s: float, step_s: float, what: str) -> int:
+    """``duration_s`` in whole physics steps; raises if it is not a multiple."""
+    if not math.isfinite(duration_s) or duration_s < 0.0:
+        raise ValueError(f"{what}: expected a finite duration >= 0 s, got {duration_s}")
+    n = round(duration_s / step_s)
+    if abs(n * step_s - duration_s) > 1e-9 * max(1.0, duration_s):
+        raise ValueError(f"{what}: {duration_s} s is not a multiple of the physics step {step_s} s")
+    return n
+
+
+@dataclass(frozen=True)
+class TwinState:
+    """The twin's true state (not what the controller sees).
+
+    Attributes:
+        time_s: simulated time since ``reset``.
+        q: ``(4,)`` actuated joint lengths ``(q13, q23, q33, q42)``, m.
+        q_dot: ``(4,)`` their rates, m/s.
+        pose: ``(4,)`` platform pose ``(x, z, pitch, yaw)`` from the platform body, m, rad.
+        platform_off_plane: ``(y_m, roll-like tilt rad)`` of the platform out of its
+            4-DoF subspace (0 for a rigid mechanism; the closure's softness shows here).
+        passive: every joint coordinate of every limb (DH tables 1 and 2).
+        motor_current_a: ``(4,)`` A.
+        actuator_force_n: ``(4,)`` force each drive (motor, screw friction,
+            brake) exerts on its prismatic joint, N, positive extending.
+        brakes_engaged: ``(4,)`` bool; ``brakes_locked`` ``(4,)``: engaged and not slipping.
+        amplifier_enabled: the bridges are switching (enable written and watchdog relay closed).
+        closure_error_m: largest distance between a UPS rod tip and its platform point, m.
+    """
+
+    time_s: float
+    q: np.ndarray
+    q_dot: np.ndarray
+    pose: np.ndarray
+    platform_off_plane: tuple[float, float]
+    passive: JointCoordinates
+    motor_current_a: np.ndarray
+    actuator_force_n: np.ndarray
+    brakes_engaged: np.ndarray
+    brakes_locked: np.ndarray
+    amplifier_enabled: bool
+    closure_error_m: float
+
+
+class _Physics:
+    """Named accessors to the MuJoCo model and data (no raw indices elsewhere)."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+
+        def jid(name: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+        def eid(name: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, name)
+
+        def sid(name: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+
+        slides = [jid(n) for n in Names.SLIDES]
+        self.slide_qpos = np.array([model.jnt_qposadr[j] for j in slides])
+        self.slide_dof = np.array([model.jnt_dofadr[j] for j in slides])
+        self.ups_qpos = np.array(
+            [[model.jnt_qposadr[jid(Names.ups_joint(i + 1, j + 1))] for j in range(3)]
+             for i in range(N_UPS)]
+        )  # fmt: skip
+        self.rpu_qpos = np.array([model.jnt_qposadr[jid(Names.rpu_joint(j + 1))] for j in range(4)])
+        self.platform = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, Names.PLATFORM)
+        self.ups_rods = np.array(
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, Names.ups_rod(i + 1))
+             for i in range(N_UPS)]
+        )  # fmt: skip
+        self.tip_sites = np.array([sid(Names.ups_tip_site(i + 1)) for i in range(N_UPS)])
+        self.platform_sites = np.array([sid(Names.platform_site(i + 1)) for i in range(N_UPS)])
+        self.brake_eq = np.array([eid(n) for n in Names.BRAKES])
+        self.closure_eq = np.array([eid(n) for n in Names.CLOSURES])
+        self.actuators = np.array(
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in Names.ACTUATORS]
+        )
+        # Rows of the constraint system: MuJoCo lays out equality rows first,
+        # in equality-id order, three per connect and one per active joint
+        # equality; the brakes come after the closures (build_mjcf's order).
+        if not (
+            np.all(self.closure_eq < self.brake_eq.min()) and np.all(np.diff(self.brake_eq) == 1)
+        ):
+            raise RuntimeError("twin model: closures must precede the brakes in the equality list")
+        self.first_brake_row = 3 * N_UPS
+        self.default_frictionloss = model.dof_frictionloss[self.slide_dof].copy()
+
+    # -- actuated joints --------------------------------------------------- #
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.slide_qpos]
+
+    def q_dot(self) -> np.ndarray:
+        return self.data.qvel[self.slide_dof]
+
+    def set_drive_forces(self, force_n: np.ndarray) -> None:
+        self.data.ctrl[self.actuators] = force_n
+
+    def drive_forces(self) -> np.ndarray:
+        return self.data.actuator_force[self.actuators].copy()
+
+    def set_friction(self, friction_n: np.ndarray) -> None:
+        self.model.dof_frictionloss[self.slide_dof] = friction_n
+
+    def damping_forces(self) -> np.ndarray:
+        return -self.model.dof_damping[self.slide_dof] * self.q_dot()
+
+    # -- brakes ------------------------------------------------------------ #
+    def lock(self, axis: int, at_m: float) -> None:
+        eq = self.brake_eq[axis]
+        self.model.eq_data[eq, 0] = at_m
+        self.data.eq_active[eq] = 1
+
+    def unlock(self, axis: int) -> None:
+        self.data.eq_active[self.brake_eq[axis]] = 0
+
+    def lock_forces(self, locked: np.ndarray) -> np.ndarray:
+        """Force each active brake lock applies to its joint, N (0 where unlocked).
+
+        A joint equality's row is ``q - q_lock``; its generalised force is the
+        row's force itself.
+        """
+        out = np.zeros(N_AXES)
+        row = self.first_brake_row
+        efc_force = self.data.efc_force
+        for k in range(N_AXES):
+            if locked[k]:
+                out[k] = efc_force[row]
+                row += 1
+        return out
+
+    def friction_forces(self) -> np.ndarray:
+        """Dry-friction (``frictionloss``) force on each slide, N."""
+        out = np.zeros(N_AXES)
+        d = self.data
+        rows = np.flatnonzero(d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF)
+        for r in rows:
+            hits = np.flatnonzero(self.slide_dof == d.efc_id[r])
+            if hits.size:
+                out[hits[0]] = d.efc_force[r]
+        return out
+
+    # -- whole state ------------------------------------------------------- #
+    def set_joints(self, joints: JointCoordinates) -> None:
+        d = self.data
+        d.qpos[:] = 0.0
+        d.qvel[:] = 0.0
+        d.qacc_warmstart[:] = 0.0
+        d.qpos[self.ups_qpos.ravel()] = joints.ups[:, :3].ravel()
+        d.qpos[self.rpu_qpos] = joints.rpu
+        d.ctrl[:] = 0.0
+        d.xfrc_applied[:] = 0.0
+        d.time = 0.0
+        mujoco.mj_forward(self.model, d)
+
+    def set_platform_load(self, force: np.ndarray, torque: np.ndarray) -> None:
+        self.data.xfrc_applied[self.platform, :3] = force
+        self.data.xfrc_applied[self.platform, 3:] = torque
+
+    def platform_transform(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        return d.xpos[self.platform].copy(), d.xmat[self.platform].reshape(3, 3).copy()
+
+    def rod_rotations(self) -> np.ndarray:
+        return self.data.xmat[self.ups_rods].reshape(N_UPS, 3, 3).copy()
+
+    def ups_joint_values(self) -> np.ndarray:
+        return self.data.qpos[self.ups_qpos].copy()
+
+    def rpu_joint_values(self) -> np.ndarray:
+        return self.data.qpos[self.rpu_qpos].copy()
+
+    def closure_errors(self) -> np.ndarray:
+        d = self.data
+        return np.linalg.norm(
+            d.site_xpos[self.tip_sites] - d.site_xpos[self.platform_sites], axis=1
+        )
+
+    def step(self) -> None:
+        mujoco.mj_step(self.model, self.data)
+
+    @property
+    def time_s(self) -> float:
+        return self.data.time
+
+
+class _Board:
+    """Every value the simulated cards and the amplifier share (one place, plain state)."""
+
+    def __init__(self, n_delay: int) -> None:
+        self.codes = np.zeros(N_AXES, dtype=np.int32)
+        self.volts = np.zeros(N_AXES)
+        self.delay_line = np.zeros((max(n_delay, 1), N_AXES))
+        self.delay_head = 0
+        self.n_delay = n_delay
+        self.outputs = DigitalOutputs()
+        self.emergency_stop = False
+        self.relay_ok = False
+        self.last_watchdog_change_s = -math.inf
+        self.count_offset = np.zeros(N_AXES, dtype=np.int64)
+        self.index_seen = np.zeros(N_AXES, dtype=bool)
+        self.index_counts = np.zeros(N_AXES, dtype=np.uint32)
+
+
+class SimulatedEncoder:
+    """PCI-1784-like: 32-bit up/down counters of each motor's encoder, with index latch."""
+
+    def __init__(self, twin: Twin) -> None:
+        self._twin = twin
+
+    def read(self) -> np.ndarray:
+        return self._twin._read_counts()
+
+    def preset(self, counts: np.ndarray) -> None:
+        self._twin._preset_counts(_channels(counts, "encoder.preset", integer=True))
+
+    def read_index(self) -> IndexLatch:
+        board = self._twin._board
+        return IndexLatch(seen=board.index_seen.copy(), counts=board.index_counts.copy())
+
+    def clear_index(self) -> None:
+        self._twin._board.index_seen[:] = False
+        self._twin._board.index_counts[:] = 0
+
+
+class SimulatedDac:
+    """PCI-1720-like: four 12-bit outputs over the configured range, held until written."""
+
+    def __init__(self, twin: Twin) -> None:
+        self._twin = twin
+
+    def write(self, volts: np.ndarray) -> np.ndarray:
+        twin = self._twin
+        cards = twin.robot.cards
+        board = twin._board
+        try:
+            codes = dac_codes(
+                _channels(volts, "dac.write"), bits=cards.dac_bits, range_v=cards.dac_range_v
+            )
+        except CardError:
+            # Never output a value that was not meant: go to 0 V, then refuse.
+            self._set(dac_codes(np.zeros(N_AXES), bits=cards.dac_bits, range_v=cards.dac_range_v))
+            raise
+        self._set(codes)
+        return board.codes.copy()
+
+    def _set(self, codes: np.ndarray) -> None:
+        cards = self._twin.robot.cards
+        board = self._twin._board
+        board.codes[:] = codes
+        board.volts[:] = dac_volts(codes, bits=cards.dac_bits, range_v=cards.dac_range_v)
+
+    def read_back(self) -> np.ndarray:
+        return self._twin._board.volts.copy()
+
+    def codes(self) -> np.ndarray:
+        """The codes currently held, ``(4,)`` int."""
+        return self._twin._board.codes.copy()
+
+
+class SimulatedDigitalIO:
+    """Brake release, amplifier enable and watchdog outputs; emergency-stop input."""
+
+    def __init__(self, twin: Twin) -> None:
+        self._twin = twin
+
+    def write(
+        self,
+        *,
+        brake_release: bool | None = None,
+        amplifier_enable: bool | None = None,
+        watchdog: bool | None = None,
+    ) -> None:
+        board = self._twin._board
+        old = board.outputs
+        def keep(value: bool | None, previous: bool) -> bool:
+            return previous if value is None else bool(value)
+
+        new = DigitalOutputs(
+            brake_release=keep(brake_release, old.brake_release),
+            amplifier_enable=keep(amplifier_enable, old.amplifier_enable),
+            watchdog=keep(watchdog, old.watchdog),
+        )
+        if new.watchdog != old.watchdog:
+            board.last_watchdog_change_s = self._twin._physics.time_s
+            if not board.relay_ok and not new.amplifier_enable:
+                # The relay closes again only on a toggling watchdog with the
+                # amplifier enable off: re-enabling is a deliberate act.
+                board.relay_ok = True
+        board.outputs = new
+
+    def read(self) -> DigitalInputs:
+        board = self._twin._board
+        return DigitalInputs(emergency_stop=board.emergency_stop, watchdog_ok=board.relay_ok)
+
+    def outputs(self) -> DigitalOutputs:
+        return self._twin._board.outputs
+
+
+def _channels(values: object, what: str, *, integer: bool = False) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.int64 if integer else float)
+    if arr.shape != (N_AXES,):
+        raise CardError(f"{what}: expected {N_AXES} channels, got shape {arr.shape}")
+    return arr
+
+
+class Twin:
+    """The robot on this machine: MuJoCo multibody model, drives and simulated cards.
+
+    Args:
+        robot: the robot description (``Robot.load("robots/paper.toml")``).
+        seed: seeds the optional noise and friction variation; the same seed
+            and inputs give a bit-identical state trajectory.
+        options: twin settings (:class:`TwinOptions`).
+
+    After construction the twin is at the robot's home pose, as after ``reset``.
+    """
+
+    def __init__(self, robot: Robot, seed: int = 0, options: TwinOptions | None = None) -> None:
+        self.robot = robot
+        self.options = options or TwinOptions()
+        self._seed = seed
+        self._rng = np.random.default_rng(seed)
+        model_options = ModelOptions(
+            **{**self.options.model.__dict__, "timestep_s": self.options.physics_step_s}
+        )
+        self.mjcf = build_mjcf(robot, model_options)
+        self._physics = _Physics(mujoco.MjModel.from_xml_string(self.mjcf))
+        drives = robot.drives
+        self._force_per_amp = joint_force_per_amp(drives)
+        self._motor_rad_per_m = drives.motor_rad_per_m.copy()
+        self._holding_n = drives.brake_holding_force_n.copy()
+        self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
+        self._counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
+        self._friction_n = self._physics.default_frictionloss.copy()
+        # Work arrays of the step loop.
+        self._current = np.zeros(N_AXES)
+        self._bridge_v = np.zeros(N_AXES)
+        self._speed = np.zeros(N_AXES)
+        self._scratch = np.zeros(N_AXES)
+        self._force = np.zeros(N_AXES)
+        self._engaged = np.ones(N_AXES, dtype=bool)
+        self._locked = np.zeros(N_AXES, dtype=bool)
+        self._relock_armed = np.zeros(N_AXES, dtype=bool)
+        self._q0 = np.zeros(N_AXES)
+        self._turn0 = np.zeros(N_AXES)
+        self._board = _Board(
+            _steps(self.options.output_delay_s, self.options.physics_step_s, "output_delay_s")
+        )
+        self.encoder = SimulatedEncoder(self)
+        self.dac = SimulatedDac(self)
+        self.dio = SimulatedDigitalIO(self)
+        self.reset(robot.geometry.home_pose)
+
+    # -- lifecycle --------------------------------------------------------- #
+
+    def reset(self, pose: object) -> None:
+        """Put the robot at rest at ``pose`` ``(x, z, pitch, yaw)``, as after power-up.
+
+        Brakes engaged (locked where they are), amplifiers off, DAC at 0 V,
+        counters at 0, no index latched, watchdog relay open.
+
+        Raises:
+            rehabpm.kinematics.UnreachableError: the pose is outside the limits.
+            rehabpm.kinematics.InvalidInputError: the pose is not 4 finite numbers.
+        """
+        joints = inverse_full(self.robot.geometry, pose)
+        p = self._physics
+        p.set_joints(joints)
+        self._current[:] = 0.0
+        self._board.__init__(self._board.n_delay)
+        self.dac.write(np.zeros(N_AXES))
+        if self.options.friction_variation > 0.0:
+            scale = 1.0 + self.options.friction_variation * self._rng.standard_normal(N_AXES)
+            self._friction_n = np.maximum(p.default_frictionloss * scale, 0.0)
+        else:
+            self._friction_n = p.default_frictionloss.copy()
+        self._engaged[:] = True
+        self._locked[:] = False
+        q = p.q().copy()
+        for k in range(N_AXES):
+            self._lock(k, q[k])
+        self._q0[:] = q
+        self._turn0[:] = self._turns(q)
+        mujoco.mj_forward(p.model, p.data)
+
+    def advance(self, duration_s: float) -> None:
+        """Simulate ``duration_s`` (a multiple of the physics step) with the cards as they are."""
+        n = _steps(duration_s, self.options.physics_step_s, "Twin.advance")
+        p = self._physics
+        board = self._board
+        amplifier = self.robot.amplifier
+        timeout = self.robot.cards.watchdog_timeout_s
+        limit = amplifier.current_limit_a
+        q_before = p.q().copy()
+        for _ in range(n):
+            if board.relay_ok and p.time_s - board.last_watchdog_change_s > timeout:
+                board.relay_ok = False
+            enabled = board.relay_ok and board.outputs.amplifier_enable
+            release = board.relay_ok and board.outputs.brake_release
+            if board.n_delay:
+                volts = board.delay_line[board.delay_head].copy()
+                board.delay_line[board.delay_head] = board.volts
+                board.delay_head = (board.delay_head + 1) % board.n_delay
+            else:
+                volts = board.volts
+            bridge_voltage(volts, enabled, amplifier, self._bridge_v)
+            np.multiply(p.q_dot(), self._motor_rad_per_m, out=self._speed)
+            if enabled:
+                self._electrical.step(
+                    self._current, self._bridge_v, self._speed, limit, self._scratch
+                )
+            else:
+                self._current[:] = 0.0
+            np.multiply(self._current, self._force_per_amp, out=self._force)
+            p.set_drive_forces(self._force)
+            p.step()
+            self._update_brakes(release)
+        self._latch_index(q_before, p.q())
+
+    # -- brakes ------------------------------------------------------------ #
+
+    def _lock(self, axis: int, at_m: float) -> None:
+        self._physics.lock(axis, at_m)
+        self._locked[axis] = True
+        self._friction_n_now(axis, 0.0)
+
+    def _friction_n_now(self, axis: int, value: float) -> None:
+        self._physics.model.dof_frictionloss[self._physics.slide_dof[axis]] = value
+
+    def _update_brakes(self, release: bool) -> None:
+        p = self._physics
+        engaged_now = not release
+        if not engaged_now:
+            if self._engaged.any():
+                for k in range(N_AXES):
+                    if self._locked[k]:
+                        p.unlock(k)
+                    self._friction_n_now(k, self._friction_n[k])
+                self._engaged[:] = False
+                self._locked[:] = False
+            return
+        if not self._engaged.all():
+            # Just engaged: the brakes grip; each slips until its joint stops.
+            self._engaged[:] = True
+            self._relock_armed[:] = True
+            for k in range(N_AXES):
+                self._friction_n_now(k, self._friction_n[k] + self._holding_n[k])
+        if self._locked.any():
+            forces = p.lock_forces(self._locked)
+            for k in range(N_AXES):
+                if self._locked[k] and abs(forces[k]) > self._holding_n[k]:
+                    p.unlock(k)
+                    self._locked[k] = False
+                    self._relock_armed[k] = False  # until the joint has moved
+                    self._friction_n_now(k, self._friction_n[k] + self._holding_n[k])
+        if not self._locked.all():
+            q = p.q()
+            v = p.q_dot()
+            for k in range(N_AXES):
+                if self._locked[k]:
+                    continue
+                if abs(v[k]) >= STICK_SPEED_M_S:
+                    self._relock_armed[k] = True
+                elif self._relock_armed[k]:
+                    self._lock(k, float(q[k]))
+
+    # -- counters ---------------------------------------------------------- #
+
+    def _turns(self, q: np.ndarray) -> np.ndarray:
+        angle = q * self._motor_rad_per_m + self.robot.cards.index_angle_rad
+        return np.floor(angle / (2.0 * math.pi))
+
+    def _raw_counts(self, q: np.ndarray) -> np.ndarray:
+        # The reset position is taken in the middle of a count (0), so the
+        # counter reads 0 for a +/- half-count deflection around it.
+        return np.floor((q - self._q0) * self._counts_per_m + 0.5).astype(np.int64)
+
+    def _read_counts(self) -> np.ndarray:
+        counts = self._raw_counts(self._physics.q()) + self._board.count_offset
+        if self.options.encoder_noise_counts > 0.0:
+            noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
+            counts = counts + np.rint(noise).astype(np.int64)
+        return wrap_counts(counts, self.robot.cards.counter_bits)
+
+    def _preset_counts(self, counts: np.ndarray) -> None:
+        self._board.count_offset[:] = counts - self._raw_counts(self._physics.q())
+
+    def _latch_index(self, q_before: np.ndarray, q_after: np.ndarray) -> None:
+        before = self._turns(q_before)
+        after = self._turns(q_after)
+        crossed = before != after
+        if not crossed.any():
+            return
+        # The pulse is at the turn boundary crossed last; its count is exact.
+        boundary = np.where(after > before, after, before)
+        angle = 2.0 * math.pi * boundary - self.robot.cards.index_angle_rad
+        q_index = angle / self._motor_rad_per_m
+        counts = wrap_counts(
+            self._raw_counts(q_index) + self._board.count_offset, self.robot.cards.counter_bits
+        )
+        board = self._board
+        board.index_seen |= crossed
+        board.index_counts[crossed] = counts[crossed]
+
+    # -- fault handles (the outside world, not the controller) ------------- #
+
+    def press_emergency_stop(self) -> None:
+        """The operator presses the emergency-stop button (the input reads True)."""
+        self._board.emergency_stop = True
+
+    def release_emergency_stop(self) -> None:
+        """The button is released (the input reads False)."""
+        self._board.emergency_stop = False
+
+    def set_external_load(
+        self, force_f_n: object = (0.0, 0.0, 0.0), torque_f_n_m: object = (0.0, 0.0, 0.0)
+    ) -> None:
+        """A load on the platform at ``O_m`` in ``{f}`` (a patient's leg), held until changed.
+
+        Raises:
+            ValueError: not three finite numbers each.
+        """
+        force = np.asarray(force_f_n, dtype=float)
+        torque = np.asarray(torque_f_n_m, dtype=float)
+        if (
+            force.shape != (3,)
+            or torque.shape != (3,)
+            or not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque)))
+        ):
+            raise ValueError(
+                f"Twin.set_external_load: expected 3 finite numbers each, got {force!r}, {torque!r}"
+            )
+        self._physics.set_platform_load(force, torque)
+
+    # -- truth ------------------------------------------------------------- #
+
+    def state(self) -> TwinState:
+        """The twin's true state now (copies)."""
+        p = self._physics
+        mujoco.mj_forward(p.model, p.data)  # positions-dependent quantities at this state
+        origin, R = p.platform_transform()
+        pose = np.array(
+            [origin[0], origin[2], math.atan2(R[0, 2], R[2, 2]), math.atan2(R[1, 0], R[1, 1])]
+        )
+        ups = np.zeros((N_UPS, 6))
+        ups[:, :3] = p.ups_joint_values()
+        ups[:, 3:] = np.stack(spherical_angles(self.robot.geometry, p.rod_rotations(), R), axis=-1)
+        passive = JointCoordinates(ups=ups, rpu=p.rpu_joint_values(), status=np.int8(0))
+        force = (
+            p.drive_forces()
+            + p.damping_forces()
+            + p.friction_forces()
+            + p.lock_forces(self._locked)
+        )
+        return TwinState(
+            time_s=float(p.time_s),
+            q=p.q().copy(),
+            q_dot=p.q_dot().copy(),
+            pose=pose,
+            platform_off_plane=(float(origin[1]), float(R[1, 2])),
+            passive=passive,
+            motor_current_a=self._current.copy(),
+            actuator_force_n=force,
+            brakes_engaged=self._engaged.copy(),
+            brakes_locked=self._locked.copy(),
+            amplifier_enabled=bool(self._board.relay_ok and self._board.outputs.amplifier_enable),
+            closure_error_m=float(np.max(p.closure_errors())),
+        )
