@@ -41,3 +41,24 @@ def test_kinematics_benchmark_quick_run(tmp_path: Path) -> None:
     assert {case["id"] for case in report["cases"]} >= {"inverse_batch", "forward_batch_guess"}
     for case in report["cases"]:
         assert case["median"] > 0
+
+
+def test_twin_benchmark_quick_run(tmp_path: Path) -> None:
+    out = tmp_path / "twin.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    run = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "bench_twin.py"), "--quick", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = json.loads(out.read_text())
+    assert [case["id"] for case in report["cases"]] == ["held", "sinking"]
+    for case in report["cases"]:
+        assert case["periods"] == 1000
+        assert case["rtf"] > 0 and case["physics_step_s"] == 1e-3
+        assert case["closure_max_m"] <= 1e-6
+    assert report["machine"]["cpu_count"] >= 1

@@ -95,7 +95,8 @@ def test_statics_match_virtual_work_through_the_jacobian(name):
         twin.advance(0.3)
         s = twin.state()
         predicted = predicted_static_forces_n(robot, s.pose)
-        np.testing.assert_allclose(s.actuator_force_n, predicted, rtol=0.02, atol=0.0)
+        # The issue asks for 2 %; the twin agrees to ~2e-8 (docs/twin.md), so hold it to 1e-5.
+        np.testing.assert_allclose(s.actuator_force_n, predicted, rtol=1e-5, atol=0.0)
 
 
 def test_brakes_hold_without_power_for_a_minute(paper):

@@ -1,4 +1,4 @@
-"""Command line: ``rehabpm ik | fk | workspace | demo``.
+"""Command line: ``rehabpm ik | fk | workspace | demo | twin export | render``.
 
 Every command takes ``--robot``: a robot description file (TOML) or the name of
 a bundled one (``paper``, ``upv_lab_config1``); the default is the paper's
@@ -36,6 +36,7 @@ from typer.core import TyperCommand
 from rehabpm.geometry import Geometry, GeometryFileError, robot_file
 from rehabpm.kinematics import KinematicsError, Status, forward, inverse, inverse_full
 from rehabpm.kinematics._core import JOINT_NAMES, POSE_NAMES, POSE_UNITS
+from rehabpm.robot import Robot
 
 __all__ = ["app"]
 
@@ -119,9 +120,18 @@ def _bundled_robots() -> list[str]:
 
 def _load_robot(robot: str | None) -> tuple[Geometry, Path]:
     """The geometry named by ``--robot``: a file path, or the name of a bundled robot."""
+    path = _robot_path(robot)
+    return Geometry.load(path), path
+
+
+def _load_robot_description(robot: str | None) -> Robot:
+    """The whole robot (bodies, drives, cards) named by ``--robot``."""
+    return Robot.load(_robot_path(robot))
+
+
+def _robot_path(robot: str | None) -> Path:
     if robot is None:
-        path = robot_file(DEFAULT_ROBOT)
-        return Geometry.load(path), path
+        return robot_file(DEFAULT_ROBOT)
     path = Path(robot)
     if not path.exists() and path.parent == Path(".") and path.suffix in ("", ".toml"):
         try:
@@ -131,7 +141,7 @@ def _load_robot(robot: str | None) -> tuple[Geometry, Path]:
                 f"{robot}: no such file, and no bundled robot of that name "
                 f"(bundled: {', '.join(_bundled_robots()) or 'none found'})"
             ) from None
-    return Geometry.load(path), path
+    return path
 
 
 @contextlib.contextmanager
@@ -249,7 +259,8 @@ def _print_forward(robot: str, payload: dict) -> None:
 
 app = typer.Typer(
     name="rehabpm",
-    help="Kinematics and workspace of the 3UPS+RPU rehabilitation manipulator (SI units).",
+    help="Kinematics, workspace and digital twin of the 3UPS+RPU rehabilitation manipulator "
+    "(SI units).",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_show_locals=False,
@@ -410,3 +421,64 @@ def demo(
     error = np.max(np.abs(np.fromiter(payload["pose"].values(), float) - home))
     _stdout.print(f"round trip IK -> FK: largest |pose - home| = {error:.3e} (m, rad)")
     _print_summary(summary)
+
+
+# --------------------------------------------------------------------------- #
+# The digital twin
+# --------------------------------------------------------------------------- #
+
+twin_app = typer.Typer(help="The digital twin (MuJoCo model of the robot).", no_args_is_help=True)
+app.add_typer(twin_app, name="twin")
+
+
+@twin_app.command("export")
+def twin_export(
+    out: Annotated[
+        Path, typer.Option("--out", metavar="FILE", help="Where to write the MJCF (XML).")
+    ] = Path("robot.xml"),
+    robot: RobotOption = None,
+) -> None:
+    """Write the twin's MuJoCo model (MJCF), e.g. to open in MuJoCo's viewer."""
+    from rehabpm.twin import build_mjcf
+
+    with _errors_to_exit():
+        description = _load_robot_description(robot)
+        text = build_mjcf(description)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+    _stdout.print(f"wrote {out} (robot '{description.name}'; open with `python -m mujoco.viewer`)")
+
+
+@app.command(cls=_NumbersCommand)
+def render(
+    pose: Annotated[
+        tuple[float, float, float, float] | None,
+        typer.Option(
+            "--pose",
+            metavar="X Z PITCH YAW",
+            help="Platform pose (m, rad). Default: the robot's home pose.",
+            show_default=False,
+        ),
+    ] = None,
+    out: Annotated[
+        Path, typer.Option("--out", metavar="FILE", help="PNG file to write.")
+    ] = Path("robot.png"),
+    robot: RobotOption = None,
+    width: Annotated[int, typer.Option(help="Image width, pixels (<= 1280).")] = 960,
+    height: Annotated[int, typer.Option(help="Image height, pixels (<= 960).")] = 720,
+) -> None:
+    """Render the robot at a pose to a PNG, offscreen (MuJoCo with EGL or OSMesa)."""
+    from rehabpm.twin import Twin
+    from rehabpm.twin.render import RenderError, render_rgb, save_png
+
+    with _errors_to_exit():
+        description = _load_robot_description(robot)
+        twin = Twin(description)
+        twin.reset(description.geometry.home_pose if pose is None else np.array(pose))
+        try:
+            rgb = render_rgb(twin, width=width, height=height)
+        except (RenderError, ValueError) as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+        save_png(rgb, out)
+    _stdout.print(f"wrote {out} ({width} x {height}, robot '{description.name}')")

@@ -236,6 +236,12 @@ class Geometry:
             raw = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise GeometryFileError(f"{path}: not valid TOML ({exc})") from exc
+        return cls.from_mapping(raw, path)
+
+    @classmethod
+    def from_mapping(cls, raw: dict[str, Any], path: str | Path) -> Geometry:
+        """The geometry of an already parsed robot description; ``path`` names it in errors."""
+        path = Path(path)
         try:
             spec = _RobotFileSpec.model_validate(raw)
         except ValidationError as exc:

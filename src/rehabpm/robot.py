@@ -206,19 +206,28 @@ class Robot:
             RobotFileError: missing file, invalid TOML, or an invalid value; the
                 message names the file, the dotted key and what was expected.
         """
-        path = _resolve(path)
-        geometry = Geometry.load(path)
+        try:
+            path = _resolve(path)
+        except GeometryFileError as exc:
+            raise RobotFileError(str(exc)) from None
         raw = _read_toml(path)
         base = raw.get("based_on")
         if base is not None:
             if not isinstance(base, str):
                 raise RobotFileError(f"{path}: based_on: expected a bundled robot name")
-            base_path = robot_file(base)
+            try:
+                base_path = robot_file(base)
+            except GeometryFileError as exc:
+                raise RobotFileError(f"{path}: based_on: {exc}") from None
             merged = _read_toml(base_path)
             if merged.get("based_on") is not None:
                 raise RobotFileError(f"{path}: based_on = {base!r} is itself based on another file")
             merged.update({k: v for k, v in raw.items() if k != "based_on"})
             raw = merged
+        try:
+            geometry = Geometry.from_mapping(raw, path)
+        except GeometryFileError as exc:
+            raise RobotFileError(str(exc)) from None
         try:
             spec = _RobotSpec.model_validate(raw)
         except ValidationError as exc:
@@ -364,7 +373,7 @@ class _AmplifierSpec(_Strict):
 
 class _EncoderSpec(_Strict):
     counts_per_turn: Annotated[int, Field(gt=0)]
-    counter_bits: Annotated[int, Field(ge=8, le=64)]
+    counter_bits: Annotated[int, Field(ge=8, le=32)]  # the PCI-1784's counters are 32-bit
     decoding: str
     index_angle_rad: Finite4
 

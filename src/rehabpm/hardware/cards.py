@@ -128,12 +128,10 @@ class DigitalIO(Protocol):
 
 
 def wrap_counts(counts: np.ndarray, bits: int) -> np.ndarray:
-    """Integer counts (any sign, int64) as an up/down counter of ``bits`` bits reports them."""
-    return (
-        np.mod(np.asarray(counts, dtype=np.int64), 1 << bits)
-        .astype(np.uint64)
-        .astype(np.uint32 if bits <= 32 else np.uint64)
-    )
+    """Integer counts (any sign, int64) as an up/down counter of ``bits`` (<= 32) reports them."""
+    if not 1 <= bits <= 32:
+        raise CardError(f"counter width {bits}: the counters are 1 to 32 bits wide")
+    return np.mod(np.asarray(counts, dtype=np.int64), 1 << bits).astype(np.uint32)
 
 
 def dac_codes(volts: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:

@@ -4,6 +4,13 @@
 interfaces (:mod:`rehabpm.hardware.cards`) the real one has.
 """
 
+import os
+
+# MuJoCo picks its OpenGL backend when first imported. Pictures are made
+# offscreen on machines without a display, so EGL is the default here; a
+# user's own MUJOCO_GL (osmesa, glfw) wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from rehabpm.twin.mjcf import ModelOptions, build_mjcf
 from rehabpm.twin.twin import Twin, TwinOptions, TwinState
 

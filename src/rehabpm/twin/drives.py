@@ -1,7 +1,8 @@
 """The drives of the twin: amplifier, DC motor, screw and brake, as equations.
 
-Everything here is pure numpy on ``(4,)`` arrays (one entry per actuator) so
-the twin's step loop calls it with preallocated arrays; MuJoCo integrates the
+The equations are written once, on plain floats for one axis (``*_one``),
+which is what the twin's inner loop calls (numpy on 4-element arrays costs
+more per call than the arithmetic); array forms loop over them. MuJoCo integrates the
 mechanics (rotor inertia as the slide's ``armature``, friction as its
 ``damping`` and ``frictionloss``), this module the electrics.
 
@@ -34,16 +35,30 @@ import numpy as np
 
 from rehabpm.robot import Amplifier, Drives, Motor
 
-__all__ = ["ElectricalModel", "FreeMotorResult", "bridge_voltage", "simulate_free_motor"]
+__all__ = [
+    "ElectricalModel",
+    "FreeMotorResult",
+    "bridge_voltage",
+    "bridge_voltage_one",
+    "joint_force_per_amp",
+    "simulate_free_motor",
+]
+
+
+def bridge_voltage_one(dac_v: float, amplifier: Amplifier) -> float:
+    """Mean H-bridge output voltage for one DAC voltage, amplifier enabled, V."""
+    supply = amplifier.supply_voltage_v
+    u = dac_v * (supply / amplifier.full_duty_input_v)
+    return supply if u > supply else -supply if u < -supply else u
 
 
 def bridge_voltage(
     dac_v: np.ndarray, enabled: np.ndarray | bool, amplifier: Amplifier, out: np.ndarray
 ) -> np.ndarray:
-    """Mean H-bridge output voltage for DAC voltages ``(n,)``, written into ``out``."""
-    np.multiply(dac_v, amplifier.supply_voltage_v / amplifier.full_duty_input_v, out=out)
-    np.clip(out, -amplifier.supply_voltage_v, amplifier.supply_voltage_v, out=out)
-    np.multiply(out, enabled, out=out)
+    """Mean H-bridge output voltages for DAC voltages ``(n,)``, written into ``out``."""
+    on = np.broadcast_to(np.asarray(enabled, dtype=bool), np.shape(dac_v))
+    for k, v in enumerate(np.asarray(dac_v, dtype=float)):
+        out[k] = bridge_voltage_one(float(v), amplifier) if on[k] else 0.0
     return out
 
 
@@ -65,24 +80,26 @@ class ElectricalModel:
             decay=math.exp(-step_s * R / motor.terminal_inductance_h),
         )
 
+    def step_one(
+        self, current_a: float, voltage_v: float, speed_rad_s: float, limit_a: float
+    ) -> float:
+        """The current after one step from ``current_a`` (plain floats: the twin's inner loop)."""
+        steady = (voltage_v - self.back_emf_v_s_per_rad * speed_rad_s) / self.resistance_ohm
+        i = steady + (current_a - steady) * self.decay
+        return limit_a if i > limit_a else -limit_a if i < -limit_a else i
+
     def step(
         self,
         current_a: np.ndarray,
         voltage_v: np.ndarray,
         speed_rad_s: np.ndarray,
-        limit_a: float | np.ndarray,
-        scratch: np.ndarray,
+        limit_a: float,
     ) -> None:
-        """Advance ``current_a`` (in place) over one step; ``scratch`` is a work array."""
-        # i_ss = (u - k_e w) / R
-        np.multiply(speed_rad_s, -self.back_emf_v_s_per_rad, out=scratch)
-        scratch += voltage_v
-        scratch *= 1.0 / self.resistance_ohm
-        # i+ = i_ss + (i - i_ss) decay
-        current_a -= scratch
-        current_a *= self.decay
-        current_a += scratch
-        np.clip(current_a, -limit_a, limit_a, out=current_a)
+        """Advance ``current_a`` ``(n,)`` in place over one step (:meth:`step_one` per axis)."""
+        for k in range(current_a.shape[0]):
+            current_a[k] = self.step_one(
+                float(current_a[k]), float(voltage_v[k]), float(speed_rad_s[k]), limit_a
+            )
 
 
 def joint_force_per_amp(drives: Drives) -> np.ndarray:
@@ -113,23 +130,18 @@ def simulate_free_motor(
     Used to check the model against the datasheet (no-load speed, stall torque).
     """
     electrical = ElectricalModel.for_step(motor, step_s)
-    current = np.zeros(1)
-    speed = np.zeros(1)
-    voltage = np.full(1, voltage_v)
-    scratch = np.zeros(1)
+    current = speed = 0.0
     kt = motor.torque_constant_nm_per_a
     friction = motor.friction_torque_nm
     for _ in range(round(duration_s / step_s)):
-        electrical.step(current, voltage, speed, math.inf, scratch)
+        current = electrical.step_one(current, voltage_v, speed, math.inf)
         if stalled:
             continue
-        torque = kt * current[0]
-        if speed[0] != 0.0 or abs(torque) > friction:
+        torque = kt * current
+        if speed != 0.0 or abs(torque) > friction:
             # Semi-implicit Euler on J dw/dt = k_t i - tau_f sign(w).
-            torque -= math.copysign(friction, speed[0] if speed[0] != 0.0 else torque)
-            speed[0] += step_s * torque / motor.rotor_inertia_kg_m2
+            torque -= math.copysign(friction, speed if speed != 0.0 else torque)
+            speed += step_s * torque / motor.rotor_inertia_kg_m2
     return FreeMotorResult(
-        speed_rpm=float(speed[0] * 60.0 / (2.0 * math.pi)),
-        current_a=float(current[0]),
-        torque_nm=float(kt * current[0]),
+        speed_rpm=speed * 60.0 / (2.0 * math.pi), current_a=current, torque_nm=kt * current
     )

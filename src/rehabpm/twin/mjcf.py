@@ -203,6 +203,11 @@ def build_mjcf(robot: Robot, options: ModelOptions | None = None) -> str:
     solref = f"{options.constraint_timeconst_s!r} 1"
     imp = options.constraint_impedance
     solimp = f"{imp!r} {imp!r} 0.001 0.5 2"
+    asset = ET.SubElement(root, "asset")
+    ET.SubElement(
+        asset, "texture", type="skybox", builtin="gradient", rgb1="0.93 0.94 0.96",
+        rgb2="0.62 0.66 0.72", width="64", height="64",
+    )  # fmt: skip
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "global", offwidth="1280", offheight="960")
     ET.SubElement(visual, "quality", shadowsize="2048")

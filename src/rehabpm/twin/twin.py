@@ -41,7 +41,7 @@ from rehabpm.hardware.cards import (
 from rehabpm.kinematics import inverse_full
 from rehabpm.kinematics.limbs import JointCoordinates, spherical_angles
 from rehabpm.robot import Robot
-from rehabpm.twin.drives import ElectricalModel, bridge_voltage, joint_force_per_amp
+from rehabpm.twin.drives import ElectricalModel, bridge_voltage_one, joint_force_per_amp
 from rehabpm.twin.mjcf import ModelOptions, Names, build_mjcf
 
 __all__ = ["Twin", "TwinOptions", "TwinState"]
@@ -250,6 +250,19 @@ class _Physics:
         d = self.data
         return d.xpos[self.platform].copy(), d.xmat[self.platform].reshape(3, 3).copy()
 
+    def body_transforms(self) -> dict[str, np.ndarray]:
+        """``T_f_body`` ``(4, 4)`` of every moving body, by MJCF body name."""
+        m, d = self.model, self.data
+        out = {}
+        for body in range(1, m.nbody):
+            if m.body_jntnum[body] == 0 and m.body_parentid[body] == 0:
+                continue  # fixed to the world
+            T = np.eye(4)
+            T[:3, :3] = d.xmat[body].reshape(3, 3)
+            T[:3, 3] = d.xpos[body]
+            out[mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, body)] = T
+        return out
+
     def rod_rotations(self) -> np.ndarray:
         return self.data.xmat[self.ups_rods].reshape(N_UPS, 3, 3).copy()
 
@@ -279,7 +292,8 @@ class _Board:
     def __init__(self, n_delay: int) -> None:
         self.codes = np.zeros(N_AXES, dtype=np.int32)
         self.volts = np.zeros(N_AXES)
-        self.delay_line = np.zeros((max(n_delay, 1), N_AXES))
+        self.volts_list = [0.0] * N_AXES
+        self.delay_line = [[0.0] * N_AXES for _ in range(max(n_delay, 1))]
         self.delay_head = 0
         self.n_delay = n_delay
         self.outputs = DigitalOutputs()
@@ -338,6 +352,7 @@ class SimulatedDac:
         board = self._twin._board
         board.codes[:] = codes
         board.volts[:] = dac_volts(codes, bits=cards.dac_bits, range_v=cards.dac_range_v)
+        board.volts_list = board.volts.tolist()
 
     def read_back(self) -> np.ndarray:
         return self._twin._board.volts.copy()
@@ -362,6 +377,7 @@ class SimulatedDigitalIO:
     ) -> None:
         board = self._twin._board
         old = board.outputs
+
         def keep(value: bool | None, previous: bool) -> bool:
             return previous if value is None else bool(value)
 
@@ -393,6 +409,42 @@ def _channels(values: object, what: str, *, integer: bool = False) -> np.ndarray
     return arr
 
 
+@dataclass(frozen=True)
+class _LoopConstants:
+    """Per-axis constants of the step loop as tuples of plain numbers."""
+
+    dofs: tuple[int, ...]
+    qpos: tuple[int, ...]
+    actuators: tuple[int, ...]
+    motor_rad_per_m: tuple[float, ...]
+    force_per_amp: tuple[float, ...]
+    holding_n: tuple[float, ...]
+    first_brake_row: int
+    current_limit_a: float
+    watchdog_timeout_s: float
+    amplifier: object
+
+    @classmethod
+    def of(cls, robot: Robot, physics: _Physics) -> _LoopConstants:
+        drives = robot.drives
+
+        def floats(values: np.ndarray) -> tuple[float, ...]:
+            return tuple(float(v) for v in values)
+
+        return cls(
+            dofs=tuple(int(v) for v in physics.slide_dof),
+            qpos=tuple(int(v) for v in physics.slide_qpos),
+            actuators=tuple(int(v) for v in physics.actuators),
+            motor_rad_per_m=floats(drives.motor_rad_per_m),
+            force_per_amp=floats(joint_force_per_amp(drives)),
+            holding_n=floats(drives.brake_holding_force_n),
+            first_brake_row=physics.first_brake_row,
+            current_limit_a=robot.amplifier.current_limit_a,
+            watchdog_timeout_s=robot.cards.watchdog_timeout_s,
+            amplifier=robot.amplifier,
+        )
+
+
 class Twin:
     """The robot on this machine: MuJoCo multibody model, drives and simulated cards.
 
@@ -416,21 +468,20 @@ class Twin:
         self.mjcf = build_mjcf(robot, model_options)
         self._physics = _Physics(mujoco.MjModel.from_xml_string(self.mjcf))
         drives = robot.drives
-        self._force_per_amp = joint_force_per_amp(drives)
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
-        self._holding_n = drives.brake_holding_force_n.copy()
         self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
         self._counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
         self._friction_n = self._physics.default_frictionloss.copy()
-        # Work arrays of the step loop.
-        self._current = np.zeros(N_AXES)
-        self._bridge_v = np.zeros(N_AXES)
-        self._speed = np.zeros(N_AXES)
-        self._scratch = np.zeros(N_AXES)
-        self._force = np.zeros(N_AXES)
+        # State of the step loop as plain floats and ints: per-call numpy
+        # overhead on 4-element arrays exceeds the arithmetic (benchmarks/bench_twin.py).
+        self._current = [0.0] * N_AXES
+        self._loop = _LoopConstants.of(robot, self._physics)
         self._engaged = np.ones(N_AXES, dtype=bool)
         self._locked = np.zeros(N_AXES, dtype=bool)
         self._relock_armed = np.zeros(N_AXES, dtype=bool)
+        self._any_engaged = True
+        self._n_locked = 0
+        self._last_duration = (math.nan, 0)
         self._q0 = np.zeros(N_AXES)
         self._turn0 = np.zeros(N_AXES)
         self._board = _Board(
@@ -456,7 +507,7 @@ class Twin:
         joints = inverse_full(self.robot.geometry, pose)
         p = self._physics
         p.set_joints(joints)
-        self._current[:] = 0.0
+        self._current[:] = [0.0] * N_AXES
         self._board.__init__(self._board.n_delay)
         self.dac.write(np.zeros(N_AXES))
         if self.options.friction_variation > 0.0:
@@ -465,7 +516,9 @@ class Twin:
         else:
             self._friction_n = p.default_frictionloss.copy()
         self._engaged[:] = True
+        self._any_engaged = True
         self._locked[:] = False
+        self._n_locked = 0
         q = p.q().copy()
         for k in range(N_AXES):
             self._lock(k, q[k])
@@ -475,84 +528,109 @@ class Twin:
 
     def advance(self, duration_s: float) -> None:
         """Simulate ``duration_s`` (a multiple of the physics step) with the cards as they are."""
-        n = _steps(duration_s, self.options.physics_step_s, "Twin.advance")
+        n = self._steps_of(duration_s)
         p = self._physics
+        d = p.data
         board = self._board
-        amplifier = self.robot.amplifier
-        timeout = self.robot.cards.watchdog_timeout_s
-        limit = amplifier.current_limit_a
+        c = self._loop
+        electrical = self._electrical
+        current = self._current
+        qvel = d.qvel
+        ctrl = d.ctrl
         q_before = p.q().copy()
+        drive_off = False
         for _ in range(n):
-            if board.relay_ok and p.time_s - board.last_watchdog_change_s > timeout:
+            if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
                 board.relay_ok = False
-            enabled = board.relay_ok and board.outputs.amplifier_enable
-            release = board.relay_ok and board.outputs.brake_release
+            outputs = board.outputs
+            enabled = board.relay_ok and outputs.amplifier_enable
+            volts = board.volts_list
             if board.n_delay:
-                volts = board.delay_line[board.delay_head].copy()
-                board.delay_line[board.delay_head] = board.volts
-                board.delay_head = (board.delay_head + 1) % board.n_delay
-            else:
-                volts = board.volts
-            bridge_voltage(volts, enabled, amplifier, self._bridge_v)
-            np.multiply(p.q_dot(), self._motor_rad_per_m, out=self._speed)
+                head = board.delay_head
+                volts, board.delay_line[head] = board.delay_line[head], volts
+                board.delay_head = (head + 1) % board.n_delay
             if enabled:
-                self._electrical.step(
-                    self._current, self._bridge_v, self._speed, limit, self._scratch
-                )
-            else:
-                self._current[:] = 0.0
-            np.multiply(self._current, self._force_per_amp, out=self._force)
-            p.set_drive_forces(self._force)
-            p.step()
-            self._update_brakes(release)
+                for k in range(N_AXES):
+                    u = bridge_voltage_one(volts[k], c.amplifier)
+                    w = qvel[c.dofs[k]] * c.motor_rad_per_m[k]
+                    i = electrical.step_one(current[k], u, w, c.current_limit_a)
+                    current[k] = i
+                    ctrl[c.actuators[k]] = i * c.force_per_amp[k]
+                drive_off = False
+            elif not drive_off:
+                # Bridge open: no current can flow.
+                for k in range(N_AXES):
+                    current[k] = 0.0
+                    ctrl[c.actuators[k]] = 0.0
+                drive_off = True
+            mujoco.mj_step(p.model, d)
+            self._update_brakes(board.relay_ok and outputs.brake_release)
         self._latch_index(q_before, p.q())
+
+    def _steps_of(self, duration_s: float) -> int:
+        if duration_s != self._last_duration[0]:
+            self._last_duration = (
+                duration_s, _steps(duration_s, self.options.physics_step_s, "Twin.advance")
+            )  # fmt: skip
+        return self._last_duration[1]
 
     # -- brakes ------------------------------------------------------------ #
 
     def _lock(self, axis: int, at_m: float) -> None:
         self._physics.lock(axis, at_m)
         self._locked[axis] = True
+        self._n_locked += 1
         self._friction_n_now(axis, 0.0)
 
+    def _unlock(self, axis: int) -> None:
+        self._physics.unlock(axis)
+        self._locked[axis] = False
+        self._n_locked -= 1
+
     def _friction_n_now(self, axis: int, value: float) -> None:
-        self._physics.model.dof_frictionloss[self._physics.slide_dof[axis]] = value
+        self._physics.model.dof_frictionloss[self._loop.dofs[axis]] = value
 
     def _update_brakes(self, release: bool) -> None:
-        p = self._physics
-        engaged_now = not release
-        if not engaged_now:
-            if self._engaged.any():
+        c = self._loop
+        if release:
+            if self._any_engaged:
                 for k in range(N_AXES):
                     if self._locked[k]:
-                        p.unlock(k)
+                        self._unlock(k)
                     self._friction_n_now(k, self._friction_n[k])
                 self._engaged[:] = False
-                self._locked[:] = False
+                self._any_engaged = False
             return
-        if not self._engaged.all():
+        if not self._any_engaged:
             # Just engaged: the brakes grip; each slips until its joint stops.
             self._engaged[:] = True
+            self._any_engaged = True
             self._relock_armed[:] = True
             for k in range(N_AXES):
-                self._friction_n_now(k, self._friction_n[k] + self._holding_n[k])
-        if self._locked.any():
-            forces = p.lock_forces(self._locked)
+                self._friction_n_now(k, self._friction_n[k] + c.holding_n[k])
+        if self._n_locked:
+            # Active brake locks are the rows after the closures, in axis order.
+            efc_force = self._physics.data.efc_force
+            row = c.first_brake_row
             for k in range(N_AXES):
-                if self._locked[k] and abs(forces[k]) > self._holding_n[k]:
-                    p.unlock(k)
-                    self._locked[k] = False
+                if not self._locked[k]:
+                    continue
+                force = efc_force[row]
+                row += 1
+                if force > c.holding_n[k] or force < -c.holding_n[k]:
+                    self._unlock(k)
                     self._relock_armed[k] = False  # until the joint has moved
-                    self._friction_n_now(k, self._friction_n[k] + self._holding_n[k])
-        if not self._locked.all():
-            q = p.q()
-            v = p.q_dot()
+                    self._friction_n_now(k, self._friction_n[k] + c.holding_n[k])
+        if self._n_locked < N_AXES:
+            d = self._physics.data
             for k in range(N_AXES):
                 if self._locked[k]:
                     continue
-                if abs(v[k]) >= STICK_SPEED_M_S:
+                v = d.qvel[c.dofs[k]]
+                if v >= STICK_SPEED_M_S or v <= -STICK_SPEED_M_S:
                     self._relock_armed[k] = True
                 elif self._relock_armed[k]:
-                    self._lock(k, float(q[k]))
+                    self._lock(k, float(d.qpos[c.qpos[k]]))
 
     # -- counters ---------------------------------------------------------- #
 
@@ -624,6 +702,17 @@ class Twin:
 
     # -- truth ------------------------------------------------------------- #
 
+    def body_transforms(self) -> dict[str, np.ndarray]:
+        """Pose ``T_f_body`` ``(4, 4)`` of every moving body now, by name.
+
+        Body frames are the DH frames of tables 1 and 2 (:mod:`.mjcf`):
+        ``ups{i}_cross`` {1}, ``ups{i}_body`` {2}, ``ups{i}_rod`` {3};
+        ``rpu_body`` {1}, ``rpu_rod`` {2}, ``rpu_cross`` {3}; ``platform`` {m}.
+        """
+        p = self._physics
+        mujoco.mj_kinematics(p.model, p.data)
+        return p.body_transforms()
+
     def state(self) -> TwinState:
         """The twin's true state now (copies)."""
         p = self._physics
@@ -649,7 +738,7 @@ class Twin:
             pose=pose,
             platform_off_plane=(float(origin[1]), float(R[1, 2])),
             passive=passive,
-            motor_current_a=self._current.copy(),
+            motor_current_a=np.array(self._current),
             actuator_force_n=force,
             brakes_engaged=self._engaged.copy(),
             brakes_locked=self._locked.copy(),
