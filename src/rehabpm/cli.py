@@ -482,3 +482,150 @@ def render(
             raise typer.Exit(EXIT_ERROR) from None
         save_png(rgb, out)
     _stdout.print(f"wrote {out} ({width} x {height}, robot '{description.name}')")
+
+
+# --------------------------------------------------------------------------- #
+# Deployments: run and inspect
+# --------------------------------------------------------------------------- #
+
+
+def _deployment_errors():
+    from rehabpm.rt import DeploymentError, RunError
+
+    return (DeploymentError, RunError)
+
+
+@app.command()
+def run(
+    deployment: Annotated[Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")],
+    duration: Annotated[float, typer.Option("--duration", help="Run time, s (simulated or wall).")] = 20.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", metavar="DIR", help="Write summary.json and trace.npz here.")
+    ] = None,
+    realtime: Annotated[
+        bool | None,
+        typer.Option("--realtime/--lockstep", help="Wall clock or simulated clock. Default: the file's."),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
+) -> None:
+    """Run a deployment on the digital twin and summarise tracking and cycle statistics."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from rehabpm.experiments.runner import run_deployment
+
+    errors = _deployment_errors()
+    with _errors_to_exit():
+        try:
+            with Progress(
+                TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                TimeElapsedColumn(), console=_stderr, transient=True,
+            ) as bar:  # fmt: skip
+                task = bar.add_task(f"running {deployment.name}", total=duration, info="")
+
+                def progress(stats, now_s: float) -> None:
+                    bar.update(task, completed=now_s, info=(
+                        f"{stats.cycles} cycles, compute {stats.last_compute_ns / 1e3:6.1f} µs, "
+                        f"max {stats.max_compute_ns / 1e3:6.1f} µs, overruns {stats.overruns}"
+                    ))  # fmt: skip
+
+                result = run_deployment(
+                    deployment, duration_s=duration, realtime=realtime, out_dir=out, seed=seed,
+                    progress=progress,
+                )  # fmt: skip
+        except errors as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+        except ValueError as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+    _print_run_summary(result.summary, out)
+    if result.summary["status"] == "fault":
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _print_run_summary(summary: dict, out: Path | None) -> None:
+    executor = summary["executor"]
+    _stdout.print(
+        f"deployment '{summary['deployment']}': {summary['status']}"
+        + (f" ({summary['fault']})" if summary["fault"] else "")
+        + f", {executor['kind']} executor at {1 / executor['period_s']:.0f} Hz, "
+        f"{summary['duration_s']:.3f} s in {summary['wall_s']:.3f} s wall "
+        f"(real-time factor {summary['realtime_factor']:.1f})"
+    )
+    tracking = summary.get("tracking")
+    if tracking:
+        table = _table("tracking error, measured - reference (m)", "joint", "mean", "rms", "max |.|")
+        for i, joint in enumerate(tracking["joints"]):
+            table.add_row(joint, *(f"{tracking[k][i]: .3e}" for k in
+                                   ("mean_error_m", "rms_error_m", "max_abs_error_m")))  # fmt: skip
+        _stdout.print(table)
+    cycle = summary["cycle"]
+    table = _table("cycle statistics (µs)", "quantity", "median", "p99", "max")
+    table.add_row("compute", *(f"{cycle['compute_us'][k]:.1f}" for k in ("median", "p99", "max")))
+    if cycle["wakeup_latency_us"]:
+        table.add_row("wake-up latency", *(f"{cycle['wakeup_latency_us'][k]:.1f}" for k in ("median", "p99", "max")))
+    for name, stats in cycle["components_us"].items():
+        table.add_row(f"  {name}", *(f"{stats[k]:.1f}" for k in ("median", "p99", "max")))
+    table.add_row("overruns", str(cycle["overruns"]), "", "")
+    _stdout.print(table)
+    if executor.get("realtime"):
+        for key, value in executor["realtime"].items():
+            _stdout.print(f"  {key}: {'yes' if value['taken'] else 'no'} ({value['detail']})")
+    if out is not None:
+        _stdout.print(f"wrote {out / 'summary.json'} and {out / 'trace.npz'}")
+
+
+@app.command()
+def inspect(
+    deployment: Annotated[Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")],
+    dot: Annotated[bool, typer.Option("--dot", help="Print a Graphviz diagram instead.")] = False,
+) -> None:
+    """Components, ports with units, connections and execution order of a deployment."""
+    from rehabpm.experiments.runner import load_deployment
+
+    with _errors_to_exit():
+        try:
+            loaded = load_deployment(deployment)
+        except _deployment_errors() as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+        graph = loaded.build()
+    if dot:
+        typer.echo(_dot(loaded, graph))
+        return
+    activity = loaded.activity
+    _stdout.print(
+        f"deployment '{loaded.name}': {activity.executor} executor, period {activity.period_s} s"
+        + (f", priority {activity.priority}" if activity.priority else "")
+        + (f", cpu {activity.cpu}" if activity.cpu is not None else "")
+        + f", overruns: {activity.overrun_policy}"
+    )
+    table = _table("components in execution order", "#", "name", "type", "inputs", "outputs")
+    for i, c in enumerate(graph.order):
+        table.add_row(
+            str(i + 1), c.name, type(c).__name__,
+            "\n".join(p.spec.describe() for p in c.input_ports.values()) or "-",
+            "\n".join(p.spec.describe() for p in c.output_ports.values()) or "-",
+        )  # fmt: skip
+    _stdout.print(table)
+    table = _table("connections", "from", "to", "kind")
+    for spec in graph.connections:
+        kind = f"buffer[{spec.size}]" if spec.kind == "buffer" else "latest"
+        table.add_row(spec.source, spec.target, kind + (" delayed" if spec.delayed else ""))
+    _stdout.print(table)
+    _stdout.print("execution order: " + " -> ".join(c.name for c in graph.order))
+
+
+def _dot(deployment, graph) -> str:
+    lines = [f'digraph "{deployment.name}" {{', "  rankdir=LR;", "  node [shape=record];"]
+    for c in graph.order:
+        ins = "|".join(f"<{p}>{p}" for p in c.input_ports) or " "
+        outs = "|".join(f"<{p}>{p}" for p in c.output_ports) or " "
+        lines.append(f'  {c.name} [label="{{{{{ins}}}|{c.name}\\n{type(c).__name__}|{{{outs}}}}}"];')
+    for spec in graph.connections:
+        (a, pa), (b, pb) = spec.source.split("."), spec.target.split(".")
+        unit = graph.by_name[a].output_ports[pa].spec.unit
+        style = ", style=dashed" if spec.delayed else ""
+        lines.append(f'  {a}:{pa} -> {b}:{pb} [label="{unit}"{style}];')
+    lines.append("}")
+    return "\n".join(lines)

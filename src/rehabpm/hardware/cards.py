@@ -22,8 +22,10 @@ __all__ = [
     "DigitalOutputs",
     "EncoderCounter",
     "IndexLatch",
+    "dac_code_one",
     "dac_codes",
     "dac_volts",
+    "dac_volts_one",
     "wrap_counts",
 ]
 
@@ -134,6 +136,18 @@ def wrap_counts(counts: np.ndarray, bits: int) -> np.ndarray:
     return np.mod(np.asarray(counts, dtype=np.int64), 1 << bits).astype(np.uint32)
 
 
+def dac_code_one(volts: float, bits: int, lo: float, hi: float) -> int:
+    """The code of one finite voltage (see :func:`dac_codes`); plain Python, for the cycle."""
+    code = round((volts - lo) * ((1 << bits) / (hi - lo)))  # half to even, as numpy's rint
+    top = (1 << bits) - 1
+    return 0 if code < 0 else top if code > top else code
+
+
+def dac_volts_one(code: int, bits: int, lo: float, hi: float) -> float:
+    """The voltage of one code (see :func:`dac_volts`)."""
+    return lo + code * ((hi - lo) / (1 << bits))
+
+
 def dac_codes(volts: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:
     """Codes for ``volts`` on a DAC of ``bits`` bits over ``range_v`` (offset binary).
 
@@ -147,19 +161,18 @@ def dac_codes(volts: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> 
             never be given one.
     """
     v = np.asarray(volts, dtype=float)
-    bad = ~np.isfinite(v)
+    flat = v.ravel()
+    bad = ~np.isfinite(flat)
     if np.any(bad):
-        channel = int(np.flatnonzero(bad.ravel())[0])
-        raise CardError(
-            f"analog output: channel {channel} value {v.ravel()[channel]} is not finite"
-        )
+        channel = int(np.flatnonzero(bad)[0])
+        raise CardError(f"analog output: channel {channel} value {flat[channel]} is not finite")
     lo, hi = range_v
-    top = (1 << bits) - 1
-    codes = np.rint((v - lo) * ((1 << bits) / (hi - lo)))
-    return np.clip(codes, 0, top).astype(np.int32)
+    codes = [dac_code_one(x, bits, lo, hi) for x in flat.tolist()]
+    return np.array(codes, dtype=np.int32).reshape(v.shape)
 
 
 def dac_volts(codes: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:
     """The voltage a DAC outputs for ``codes`` (inverse of :func:`dac_codes` on the grid)."""
     lo, hi = range_v
-    return lo + np.asarray(codes, dtype=float) * ((hi - lo) / (1 << bits))
+    c = np.asarray(codes)
+    return np.array([dac_volts_one(x, bits, lo, hi) for x in c.ravel().tolist()]).reshape(c.shape)

@@ -34,8 +34,8 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
-    dac_codes,
-    dac_volts,
+    dac_code_one,
+    dac_volts_one,
     wrap_counts,
 )
 from rehabpm.kinematics import inverse_full
@@ -296,11 +296,14 @@ class _Board:
         self.delay_line = [[0.0] * N_AXES for _ in range(max(n_delay, 1))]
         self.delay_head = 0
         self.n_delay = n_delay
-        self.outputs = DigitalOutputs()
+        # Digital outputs as last written (all safe when False).
+        self.brake_release = False
+        self.amplifier_enable = False
+        self.watchdog = False
         self.emergency_stop = False
         self.relay_ok = False
         self.last_watchdog_change_s = -math.inf
-        self.count_offset = np.zeros(N_AXES, dtype=np.int64)
+        self.count_offset = [0] * N_AXES
         self.index_seen = np.zeros(N_AXES, dtype=bool)
         self.index_counts = np.zeros(N_AXES, dtype=np.uint32)
 
@@ -333,26 +336,29 @@ class SimulatedDac:
         self._twin = twin
 
     def write(self, volts: np.ndarray) -> np.ndarray:
-        twin = self._twin
-        cards = twin.robot.cards
-        board = twin._board
-        try:
-            codes = dac_codes(
-                _channels(volts, "dac.write"), bits=cards.dac_bits, range_v=cards.dac_range_v
-            )
-        except CardError:
-            # Never output a value that was not meant: go to 0 V, then refuse.
-            self._set(dac_codes(np.zeros(N_AXES), bits=cards.dac_bits, range_v=cards.dac_range_v))
-            raise
-        self._set(codes)
-        return board.codes.copy()
-
-    def _set(self, codes: np.ndarray) -> None:
         cards = self._twin.robot.cards
+        bits = cards.dac_bits
+        lo, hi = cards.dac_range_v
+        if len(volts) != N_AXES or np.ndim(volts) != 1:
+            raise CardError(f"dac.write: expected {N_AXES} channels, got shape {np.shape(volts)}")
+        codes = []
+        for channel in range(N_AXES):
+            v = float(volts[channel])
+            if not math.isfinite(v):
+                # Never output a value that was not meant: go to 0 V, then refuse.
+                self._set([dac_code_one(0.0, bits, lo, hi)] * N_AXES)
+                raise CardError(f"analog output: channel {channel} value {v} is not finite")
+            codes.append(dac_code_one(v, bits, lo, hi))
+        self._set(codes)
+        return np.array(codes, dtype=np.int32)
+
+    def _set(self, codes: list[int]) -> None:
+        cards = self._twin.robot.cards
+        lo, hi = cards.dac_range_v
         board = self._twin._board
         board.codes[:] = codes
-        board.volts[:] = dac_volts(codes, bits=cards.dac_bits, range_v=cards.dac_range_v)
-        board.volts_list = board.volts.tolist()
+        board.volts_list = [dac_volts_one(c, cards.dac_bits, lo, hi) for c in codes]
+        board.volts[:] = board.volts_list
 
     def read_back(self) -> np.ndarray:
         return self._twin._board.volts.copy()
@@ -376,30 +382,29 @@ class SimulatedDigitalIO:
         watchdog: bool | None = None,
     ) -> None:
         board = self._twin._board
-        old = board.outputs
-
-        def keep(value: bool | None, previous: bool) -> bool:
-            return previous if value is None else bool(value)
-
-        new = DigitalOutputs(
-            brake_release=keep(brake_release, old.brake_release),
-            amplifier_enable=keep(amplifier_enable, old.amplifier_enable),
-            watchdog=keep(watchdog, old.watchdog),
-        )
-        if new.watchdog != old.watchdog:
-            board.last_watchdog_change_s = self._twin._physics.time_s
-            if not board.relay_ok and not new.amplifier_enable:
+        if brake_release is not None:
+            board.brake_release = bool(brake_release)
+        if amplifier_enable is not None:
+            board.amplifier_enable = bool(amplifier_enable)
+        if watchdog is not None and bool(watchdog) != board.watchdog:
+            board.watchdog = bool(watchdog)
+            board.last_watchdog_change_s = self._twin._physics.data.time
+            if not board.relay_ok and not board.amplifier_enable:
                 # The relay closes again only on a toggling watchdog with the
                 # amplifier enable off: re-enabling is a deliberate act.
                 board.relay_ok = True
-        board.outputs = new
 
     def read(self) -> DigitalInputs:
         board = self._twin._board
         return DigitalInputs(emergency_stop=board.emergency_stop, watchdog_ok=board.relay_ok)
 
     def outputs(self) -> DigitalOutputs:
-        return self._twin._board.outputs
+        board = self._twin._board
+        return DigitalOutputs(
+            brake_release=board.brake_release,
+            amplifier_enable=board.amplifier_enable,
+            watchdog=board.watchdog,
+        )
 
 
 def _channels(values: object, what: str, *, integer: bool = False) -> np.ndarray:
@@ -470,7 +475,8 @@ class Twin:
         drives = robot.drives
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
         self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
-        self._counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
+        self._counts_per_m_list = (self._motor_rad_per_m * robot.cards.counts_per_motor_rad).tolist()
+        self._index_angle = robot.cards.index_angle_rad.tolist()
         self._friction_n = self._physics.default_frictionloss.copy()
         # State of the step loop as plain floats and ints: per-call numpy
         # overhead on 4-element arrays exceeds the arithmetic (benchmarks/bench_twin.py).
@@ -482,8 +488,6 @@ class Twin:
         self._any_engaged = True
         self._n_locked = 0
         self._last_duration = (math.nan, 0)
-        self._q0 = np.zeros(N_AXES)
-        self._turn0 = np.zeros(N_AXES)
         self._board = _Board(
             _steps(self.options.output_delay_s, self.options.physics_step_s, "output_delay_s")
         )
@@ -522,8 +526,7 @@ class Twin:
         q = p.q().copy()
         for k in range(N_AXES):
             self._lock(k, q[k])
-        self._q0[:] = q
-        self._turn0[:] = self._turns(q)
+        self._q0_list = q.tolist()
         mujoco.mj_forward(p.model, p.data)
 
     def advance(self, duration_s: float) -> None:
@@ -537,13 +540,12 @@ class Twin:
         current = self._current
         qvel = d.qvel
         ctrl = d.ctrl
-        q_before = p.q().copy()
+        q_before = self._q_list()
         drive_off = False
         for _ in range(n):
             if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
                 board.relay_ok = False
-            outputs = board.outputs
-            enabled = board.relay_ok and outputs.amplifier_enable
+            enabled = board.relay_ok and board.amplifier_enable
             volts = board.volts_list
             if board.n_delay:
                 head = board.delay_head
@@ -564,8 +566,8 @@ class Twin:
                     ctrl[c.actuators[k]] = 0.0
                 drive_off = True
             mujoco.mj_step(p.model, d)
-            self._update_brakes(board.relay_ok and outputs.brake_release)
-        self._latch_index(q_before, p.q())
+            self._update_brakes(board.relay_ok and board.brake_release)
+        self._latch_index(q_before, self._q_list())
 
     def _steps_of(self, duration_s: float) -> int:
         if duration_s != self._last_duration[0]:
@@ -634,41 +636,48 @@ class Twin:
 
     # -- counters ---------------------------------------------------------- #
 
-    def _turns(self, q: np.ndarray) -> np.ndarray:
-        angle = q * self._motor_rad_per_m + self.robot.cards.index_angle_rad
-        return np.floor(angle / (2.0 * math.pi))
-
-    def _raw_counts(self, q: np.ndarray) -> np.ndarray:
+    def _raw_count(self, axis: int, q_m: float) -> int:
         # The reset position is taken in the middle of a count (0), so the
         # counter reads 0 for a +/- half-count deflection around it.
-        return np.floor((q - self._q0) * self._counts_per_m + 0.5).astype(np.int64)
+        return math.floor((q_m - self._q0_list[axis]) * self._counts_per_m_list[axis] + 0.5)
 
     def _read_counts(self) -> np.ndarray:
-        counts = self._raw_counts(self._physics.q()) + self._board.count_offset
+        qpos = self._physics.data.qpos
+        slots = self._loop.qpos
+        offset = self._board.count_offset
+        counts = [self._raw_count(k, qpos[slots[k]]) + offset[k] for k in range(N_AXES)]
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
-            counts = counts + np.rint(noise).astype(np.int64)
-        return wrap_counts(counts, self.robot.cards.counter_bits)
+            counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]
+        return wrap_counts(np.array(counts, dtype=np.int64), self.robot.cards.counter_bits)
 
     def _preset_counts(self, counts: np.ndarray) -> None:
-        self._board.count_offset[:] = counts - self._raw_counts(self._physics.q())
+        qpos = self._physics.data.qpos
+        slots = self._loop.qpos
+        self._board.count_offset = [
+            int(counts[k]) - self._raw_count(k, qpos[slots[k]]) for k in range(N_AXES)
+        ]
 
-    def _latch_index(self, q_before: np.ndarray, q_after: np.ndarray) -> None:
-        before = self._turns(q_before)
-        after = self._turns(q_after)
-        crossed = before != after
-        if not crossed.any():
-            return
-        # The pulse is at the turn boundary crossed last; its count is exact.
-        boundary = np.where(after > before, after, before)
-        angle = 2.0 * math.pi * boundary - self.robot.cards.index_angle_rad
-        q_index = angle / self._motor_rad_per_m
-        counts = wrap_counts(
-            self._raw_counts(q_index) + self._board.count_offset, self.robot.cards.counter_bits
-        )
-        board = self._board
-        board.index_seen |= crossed
-        board.index_counts[crossed] = counts[crossed]
+    def _q_list(self) -> list[float]:
+        qpos = self._physics.data.qpos
+        return [qpos[i] for i in self._loop.qpos]
+
+    def _latch_index(self, q_before: list[float], q_after: list[float]) -> None:
+        """Latch the count at each index pulse crossed (once per motor turn, exact count)."""
+        two_pi = 2.0 * math.pi
+        for k in range(N_AXES):
+            g = self._loop.motor_rad_per_m[k]
+            phase = self._index_angle[k]
+            before = math.floor((q_before[k] * g + phase) / two_pi)
+            after = math.floor((q_after[k] * g + phase) / two_pi)
+            if before == after:
+                continue
+            # The pulse at the turn boundary crossed last; its count is exact.
+            boundary = max(before, after)
+            q_index = (two_pi * boundary - phase) / g
+            count = self._raw_count(k, q_index) + self._board.count_offset[k]
+            self._board.index_seen[k] = True
+            self._board.index_counts[k] = count % (1 << self.robot.cards.counter_bits)
 
     # -- fault handles (the outside world, not the controller) ------------- #
 
@@ -740,8 +749,10 @@ class Twin:
             passive=passive,
             motor_current_a=np.array(self._current),
             actuator_force_n=force,
-            brakes_engaged=self._engaged.copy(),
+            brakes_engaged=np.full(
+                N_AXES, not (self._board.relay_ok and self._board.brake_release)
+            ),
             brakes_locked=self._locked.copy(),
-            amplifier_enabled=bool(self._board.relay_ok and self._board.outputs.amplifier_enable),
+            amplifier_enabled=bool(self._board.relay_ok and self._board.amplifier_enable),
             closure_error_m=float(np.max(p.closure_errors())),
         )

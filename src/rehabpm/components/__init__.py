@@ -1,0 +1,33 @@
+"""The robot's modules (the paper's Fig. 7), built on :mod:`rehabpm.rt`.
+
+``REGISTRY`` maps the type names deployment files use to the classes.
+"""
+
+from rehabpm.components.actuators import ActuatorCard
+from rehabpm.components.encoders import EncoderCard
+from rehabpm.components.inverse_kinematics import InverseKinematics
+from rehabpm.components.pid import PassivityPID
+from rehabpm.components.reference import CartesianReference
+from rehabpm.components.velocity import VelocityEstimation
+
+REGISTRY = {
+    cls.__name__: cls
+    for cls in (
+        CartesianReference,
+        InverseKinematics,
+        EncoderCard,
+        VelocityEstimation,
+        PassivityPID,
+        ActuatorCard,
+    )
+}
+
+__all__ = [
+    "REGISTRY",
+    "ActuatorCard",
+    "CartesianReference",
+    "EncoderCard",
+    "InverseKinematics",
+    "PassivityPID",
+    "VelocityEstimation",
+]

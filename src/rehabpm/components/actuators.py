@@ -1,0 +1,85 @@
+"""``ActuatorCard``: control action (V) -> the analog output card, and the drives' digital I/O.
+
+Safe whenever it is not running: 0 V out, brakes engaged, amplifiers
+disabled. ``start`` makes the drives ready in this order: toggle the
+watchdog (its relay closes while the enable is still off), enable the
+amplifiers, release the brakes. ``stop`` (and any fault) reverses it: 0 V,
+brakes engaged, amplifiers disabled. Every cycle toggles the watchdog, so
+a loop that stops running lets the watchdog relay drop the drives.
+
+A non-finite control action is never written: the card gets 0 V and the
+component goes to RunTimeError.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from rehabpm.components._common import Positive4, joints_port
+from rehabpm.rt import Component, Freshness
+
+
+class ActuatorCardProperties(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    u_max_v: Positive4 = [5.0, 5.0, 5.0, 5.0]
+
+
+class ActuatorCard(Component):
+    inputs = (joints_port("u", "V"),)
+    outputs = (joints_port("volts", "V", "volts held by the DAC (after 12-bit quantisation)"),)
+    Properties = ActuatorCardProperties
+    requires = ("dac", "dio")
+
+    def configure_hook(self) -> bool:
+        self._dac = self.resources["dac"]
+        self._dio = self.resources["dio"]
+        self._u_max = list(self.properties.u_max_v)
+        self._in = self.input("u")
+        self._out = self.output("volts")
+        self._safe()
+        return True
+
+    def start_hook(self) -> bool:
+        self._safe()
+        self._watchdog = not self._dio.outputs().watchdog
+        self._dio.write(watchdog=self._watchdog)
+        if not self._dio.read().watchdog_ok:
+            self.error_reason = "watchdog relay did not close"
+            return False
+        self._dio.write(amplifier_enable=True)
+        self._dio.write(brake_release=True)
+        return True
+
+    def update_hook(self) -> None:
+        self._watchdog = not self._watchdog
+        self._dio.write(watchdog=self._watchdog)
+        fresh, u = self._in.read()
+        if fresh is Freshness.NO_DATA:
+            return
+        if not all(math.isfinite(x) for x in u.tolist()):
+            self._dac.write(np.zeros(4))
+            self.error("non-finite control action; 0 V written")
+            return
+        u_max = self._u_max
+        cmd = [max(-m, min(m, x)) for x, m in zip(u.tolist(), u_max, strict=True)]
+        self._dac.write(cmd)
+        self._out.write(self._dac.read_back())
+
+    def error_hook(self) -> None:
+        self._watchdog = not self._watchdog
+        self._dio.write(watchdog=self._watchdog)
+        self._dac.write(np.zeros(4))
+
+    def stop_hook(self) -> None:
+        self._safe()
+
+    def cleanup_hook(self) -> None:
+        self._safe()
+
+    def _safe(self) -> None:
+        self._dac.write(np.zeros(4))
+        self._dio.write(brake_release=False)
+        self._dio.write(amplifier_enable=False)

@@ -1,0 +1,1 @@
+"""Running deployments on the twin, and the paper's experiments."""

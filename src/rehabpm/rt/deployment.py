@@ -1,0 +1,166 @@
+"""Deployment files: which components, their properties, connections and activity (TOML).
+
+```toml
+name = "paper_pid"
+[activity]
+period_s = 0.001
+executor = "lockstep"        # or "realtime"
+priority = 80                # SCHED_FIFO priority (realtime)
+cpu = 1                      # CPU to pin the loop to (realtime)
+overrun_policy = "count"     # "count", "skip" or "fault"
+fault_after = 10             # overruns in a row before a fault (policy "fault")
+
+[[component]]
+name = "pid"
+type = "PassivityPID"        # a name in the registry the application passes
+[component.properties]
+kp = [1.0, 1.0, 1.0, 1.0]
+
+[[connection]]
+from = "encoders.q"
+to = "pid.q"
+kind = "latest"              # or "buffer" with size = N
+delayed = false              # true: an explicit one-cycle delay (allowed in loops)
+
+[trace]
+ports = ["encoders.q"]       # outputs recorded every cycle
+```
+
+Loading validates everything before anything runs: the file's schema,
+every component type and its properties, and the graph (:mod:`.graph`).
+Errors name the file and what is wrong. Top-level keys other than these
+belong to the application (e.g. which robot), which reads them from
+:attr:`Deployment.extra`; the framework knows nothing of robots.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from rehabpm.rt.component import Component, ComponentError
+from rehabpm.rt.executors import OverrunPolicy
+from rehabpm.rt.graph import ConnectionSpec, Graph, GraphError
+
+__all__ = ["Activity", "Deployment", "DeploymentError"]
+
+
+class DeploymentError(ValueError):
+    """A deployment file is missing, invalid, or describes a graph that cannot be built."""
+
+
+class Activity(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    period_s: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+    executor: Literal["lockstep", "realtime"] = "lockstep"
+    priority: Annotated[int, Field(ge=1, le=99)] | None = None
+    cpu: Annotated[int, Field(ge=0)] | None = None
+    lock_memory: bool = True
+    overrun_policy: Literal["count", "skip", "fault"] = "count"
+    fault_after: Annotated[int, Field(ge=1)] = 10
+
+
+class _ComponentSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    type: str
+    properties: dict[str, Any] = {}
+
+
+class _ConnectionSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    source: str = Field(alias="from")
+    target: str = Field(alias="to")
+    kind: Literal["latest", "buffer"] = "latest"
+    size: Annotated[int, Field(ge=0)] = 0
+    delayed: bool = False
+
+
+class _TraceSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    ports: list[str] = []
+
+
+class _DeploymentSpec(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    name: str
+    description: str = ""
+    activity: Activity
+    component: Annotated[list[_ComponentSpec], Field(min_length=1)]
+    connection: list[_ConnectionSpec] = []
+    trace: _TraceSpec = _TraceSpec()
+
+
+class Deployment:
+    """A validated deployment: build its graph with :meth:`build`."""
+
+    def __init__(self, spec: _DeploymentSpec, source: Path | None, registry: Mapping[str, type[Component]]):
+        self.spec = spec
+        self.source = source
+        self.registry = dict(registry)
+        self.name = spec.name
+        self.description = spec.description
+        self.activity = spec.activity
+        self.trace_ports = list(spec.trace.ports)
+        self.extra: dict[str, Any] = dict(spec.model_extra or {})
+        self.connections = [
+            ConnectionSpec(c.source, c.target, c.kind, c.size, c.delayed) for c in spec.connection
+        ]
+        # Validate the components' types and properties, and the graph, now.
+        self.build()
+
+    @property
+    def overrun_policy(self) -> OverrunPolicy:
+        return OverrunPolicy(self.activity.overrun_policy)
+
+    @classmethod
+    def load(cls, path: str | Path, registry: Mapping[str, type[Component]]) -> Deployment:
+        path = Path(path)
+        try:
+            raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise DeploymentError(f"{path}: cannot read deployment ({exc})") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise DeploymentError(f"{path}: not valid TOML ({exc})") from exc
+        return cls.from_mapping(raw, registry, source=path)
+
+    @classmethod
+    def from_mapping(
+        cls, raw: Mapping[str, Any], registry: Mapping[str, type[Component]], *, source: Path | None = None
+    ) -> Deployment:
+        where = str(source) if source is not None else "deployment"
+        try:
+            spec = _DeploymentSpec.model_validate(dict(raw))
+        except ValidationError as exc:
+            lines = [f"{where}: invalid deployment"]
+            for item in exc.errors():
+                key = ".".join(str(p) for p in item["loc"]) or "(file)"
+                lines.append(f"  {key}: {item['msg']}")
+            raise DeploymentError("\n".join(lines)) from None
+        try:
+            return cls(spec, source, registry)
+        except (ComponentError, GraphError, ValueError) as exc:
+            raise DeploymentError(f"{where}: {exc}") from None
+
+    def build(self) -> Graph:
+        """New component instances with their properties, connected and ordered."""
+        components = []
+        problems = []
+        for i, c in enumerate(self.spec.component):
+            cls = self.registry.get(c.type)
+            if cls is None:
+                problems.append(
+                    f"component[{i}] {c.name!r}: unknown type {c.type!r} (known: {', '.join(sorted(self.registry))})"
+                )
+                continue
+            try:
+                components.append(cls(c.name, c.properties))
+            except ComponentError as exc:
+                problems.append(f"component[{i}]: {exc}")
+        if problems:
+            raise DeploymentError("\n  ".join(["invalid components:", *problems]))
+        return Graph(components, self.connections)

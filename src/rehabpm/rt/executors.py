@@ -1,0 +1,371 @@
+"""Executors: run a built graph every period, with a simulated or a wall clock.
+
+Both run the same cycle: the plant (the twin, standing in for the hardware)
+advances one period, then every active component updates in the graph's
+order. Both configure and start the components first (a component that
+refuses stops the run before any cycle) and stop them at the end in
+reverse order, so the cards go to their safe state last in, first out.
+
+- :class:`LockstepExecutor`: simulated clock, as fast as the machine allows;
+  deterministic (same graph, plant and seed give the same values).
+- :class:`RealtimeExecutor`: absolute deadlines on the monotonic clock, on
+  its own thread with ``SCHED_FIFO``, CPU affinity, locked memory and a
+  frozen garbage collector where the OS permits (:mod:`.realtime` reports
+  which took effect), and an overrun policy.
+
+Fault handling: an exception in a component's ``update`` (the component
+goes to ``Exception``), or too many overruns in a row under the ``fault``
+policy, stops every component at once and ends the run with
+``status = "fault"`` and the reason.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Protocol
+
+import numpy as np
+
+from rehabpm.rt.component import ComponentError, ComponentState
+from rehabpm.rt.graph import Graph
+from rehabpm.rt.realtime import RealtimeSetup, sleep_until_ns
+from rehabpm.rt.stats import CycleStatistics
+
+__all__ = [
+    "Clock",
+    "Executor",
+    "LockstepExecutor",
+    "OverrunPolicy",
+    "Plant",
+    "RealtimeExecutor",
+    "RunError",
+    "RunResult",
+]
+
+
+class Plant(Protocol):
+    """What stands behind the cards: advanced by the executor every period."""
+
+    def advance(self, duration_s: float) -> None: ...
+
+
+class RunError(RuntimeError):
+    """The run could not start (a component refused to configure or start)."""
+
+
+class OverrunPolicy(Enum):
+    COUNT = "count"
+    """Count overruns, run every cycle (late)."""
+    SKIP = "skip"
+    """Count, and skip the cycles whose deadline has already passed."""
+    FAULT = "fault"
+    """Count, and stop the run with a fault after ``fault_after`` overruns in a row."""
+
+
+class Clock:
+    """The executor's time, a resource components read (``resources["clock"]``)."""
+
+    __slots__ = ("cycle", "now_s", "period_s")
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.now_s = 0.0
+        self.cycle = 0
+
+
+@dataclass
+class RunResult:
+    status: str
+    """``completed``, ``fault`` or ``stopped`` (asked to stop)."""
+    fault: str | None
+    cycles: int
+    simulated_s: float
+    wall_s: float
+    statistics: dict
+    executor: dict
+    component_states: dict[str, str]
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
+    trace_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.simulated_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+class Executor:
+    """Common part of both executors."""
+
+    kind = "base"
+
+    def __init__(
+        self,
+        graph: Graph,
+        *,
+        period_s: float,
+        plant: Plant | None = None,
+        resources: Mapping[str, Any] | None = None,
+        trace: Sequence[str] = (),
+    ) -> None:
+        if not (period_s > 0.0 and np.isfinite(period_s)):
+            raise ValueError(f"executor: period_s must be a positive time, got {period_s}")
+        self.graph = graph
+        self.period_s = float(period_s)
+        self.plant = plant
+        self.clock = Clock(self.period_s)
+        self.resources = {**dict(resources or {}), "clock": self.clock}
+        self.trace_names = list(trace)
+        for name in self.trace_names:
+            component, _, port = name.partition(".")
+            if component not in graph.by_name or port not in graph.by_name[component].output_ports:
+                raise ValueError(f"executor: cannot trace {name!r}: not an output 'component.port'")
+        self.statistics: CycleStatistics | None = None
+        self._stop_requested = False
+        self._fault: str | None = None
+
+    # -- lifecycle ---------------------------------------------------------- #
+
+    def _prepare(self, n_cycles: int) -> None:
+        order = self.graph.order
+        self.statistics = CycleStatistics(n_cycles, [c.name for c in order])
+        self._trace = {
+            name: np.zeros((n_cycles, *self._port(name).spec.shape), dtype=self._port(name).spec.dtype)
+            for name in self.trace_names
+        }
+        self._trace_ports = [(self._trace[n], self._port(n)) for n in self.trace_names]
+        self._trace_time = np.zeros(n_cycles)
+        self._fault = None
+        self._stop_requested = False
+        self.clock.now_s = 0.0
+        self.clock.cycle = 0
+        for component in order:
+            if component.state is ComponentState.PRE_OPERATIONAL:
+                if not component.configure(self.resources):
+                    raise RunError(f"{component.name} refused to configure: {component.error_reason or 'configure_hook returned False'}")
+        started = []
+        for component in order:
+            try:
+                ok = component.start()
+            except ComponentError:
+                ok = False
+            if not ok:
+                for other in reversed(started):
+                    other.stop()
+                raise RunError(f"{component.name} refused to start (state {component.state.value})")
+            started.append(component)
+
+    def _port(self, name: str):
+        component, _, port = name.partition(".")
+        return self.graph.by_name[component].output_ports[port]
+
+    def _shutdown(self) -> None:
+        for component in reversed(self.graph.order):
+            if component.is_active:
+                component.stop()
+
+    def request_stop(self) -> None:
+        """Ask the loop to end after the current cycle (thread-safe)."""
+        self._stop_requested = True
+
+    def _cycle(self, row: int) -> bool:
+        """One cycle of the components; ``False`` on a fault (the components are stopped)."""
+        stats = self.statistics
+        component_ns = stats.component_ns[row]
+        clock = time.perf_counter_ns
+        start = clock()
+        for i, component in enumerate(self.graph.order):
+            t0 = clock()
+            try:
+                component.update()
+            except Exception as exc:  # the component is in Exception; fault handling
+                self._fault = f"{component.name}: {type(exc).__name__}: {exc}"
+                self._shutdown()
+                return False
+            component_ns[i] = clock() - t0
+        self._compute_ns = clock() - start
+        if self._trace_ports and row < self._trace_time.shape[0]:
+            self._trace_time[row] = self.clock.now_s
+            for array, port in self._trace_ports:
+                array[row] = port.value
+        return True
+
+    def _result(self, status: str, wall_s: float, extra: dict) -> RunResult:
+        stats = self.statistics
+        n = min(stats.cycles, self._trace_time.shape[0])
+        return RunResult(
+            status=status,
+            fault=self._fault,
+            cycles=stats.cycles,
+            simulated_s=stats.cycles * self.period_s,
+            wall_s=wall_s,
+            statistics=stats.summary(),
+            executor={"kind": self.kind, "period_s": self.period_s, **extra},
+            component_states={c.name: c.state.value for c in self.graph.order},
+            trace={name: array[:n].copy() for name, array in self._trace.items()},
+            trace_time_s=self._trace_time[:n].copy(),
+        )
+
+
+class LockstepExecutor(Executor):
+    """Simulated clock: advance the plant one period, run one cycle; as fast as possible."""
+
+    kind = "lockstep"
+
+    def run(
+        self,
+        duration_s: float,
+        *,
+        progress: Callable[[CycleStatistics, float], None] | None = None,
+        progress_every: int = 250,
+    ) -> RunResult:
+        n = round(duration_s / self.period_s)
+        if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
+            raise ValueError(f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s")
+        self._prepare(n)
+        stats = self.statistics
+        clock = time.perf_counter_ns
+        wall_start = clock()
+        status = "completed"
+        for k in range(n):
+            row = k
+            t0 = clock()
+            if self.plant is not None:
+                self.plant.advance(self.period_s)
+            stats.plant_ns[row] = clock() - t0
+            self.clock.cycle = k
+            self.clock.now_s = (k + 1) * self.period_s
+            if not self._cycle(row):
+                stats.close_cycle(row, clock() - t0, overrun=False)
+                status = "fault"
+                break
+            stats.close_cycle(row, self._compute_ns, overrun=False)
+            if self._stop_requested:
+                status = "stopped"
+                break
+            if progress is not None and k % progress_every == 0:
+                progress(stats, self.clock.now_s)
+        wall_s = (clock() - wall_start) / 1e9
+        if status != "fault":
+            self._shutdown()
+        if progress is not None:
+            progress(stats, self.clock.now_s)
+        return self._result(status, wall_s, {})
+
+
+class RealtimeExecutor(Executor):
+    """Wall clock: absolute deadlines on the monotonic clock, on a real-time thread."""
+
+    kind = "realtime"
+
+    def __init__(
+        self,
+        graph: Graph,
+        *,
+        period_s: float,
+        plant: Plant | None = None,
+        resources: Mapping[str, Any] | None = None,
+        trace: Sequence[str] = (),
+        priority: int | None = None,
+        cpu: int | None = None,
+        lock_memory: bool = True,
+        overrun_policy: OverrunPolicy = OverrunPolicy.COUNT,
+        fault_after: int = 10,
+    ) -> None:
+        super().__init__(graph, period_s=period_s, plant=plant, resources=resources, trace=trace)
+        if fault_after < 1:
+            raise ValueError(f"executor: fault_after must be >= 1, got {fault_after}")
+        self.priority = priority
+        self.cpu = cpu
+        self.lock_memory = lock_memory
+        self.overrun_policy = OverrunPolicy(overrun_policy)
+        self.fault_after = fault_after
+
+    def run(
+        self,
+        duration_s: float,
+        *,
+        progress: Callable[[CycleStatistics, float], None] | None = None,
+        progress_interval_s: float = 0.25,
+    ) -> RunResult:
+        n = round(duration_s / self.period_s)
+        if n < 1:
+            raise ValueError(f"run: duration {duration_s} s must be at least one period {self.period_s} s")
+        self._prepare(n)
+        outcome: dict[str, Any] = {}
+        thread = threading.Thread(target=self._loop, args=(n, outcome), name="rehabpm-rt", daemon=True)
+        thread.start()
+        while thread.is_alive():
+            thread.join(progress_interval_s)
+            if progress is not None:
+                progress(self.statistics, self.clock.now_s)
+        if "error" in outcome:
+            raise outcome["error"]
+        return self._result(outcome["status"], outcome["wall_s"], {
+            "realtime": outcome["setup"], "overrun_policy": self.overrun_policy.value,
+            "fault_after": self.fault_after,
+        })  # fmt: skip
+
+    def _loop(self, n: int, outcome: dict) -> None:
+        setup = RealtimeSetup(priority=self.priority, cpu=self.cpu, lock_memory=self.lock_memory)
+        try:
+            outcome["setup"] = setup.apply()
+            outcome["status"], outcome["wall_s"] = self._timed_loop(n)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            self._shutdown()
+            outcome["error"] = exc
+        finally:
+            setup.undo()
+
+    def _timed_loop(self, n: int) -> tuple[str, float]:
+        stats = self.statistics
+        period_ns = round(self.period_s * 1e9)
+        now = time.monotonic_ns
+        perf = time.perf_counter_ns
+        start = now() + period_ns
+        status = "completed"
+        k = 0
+        deadline = start
+        while k < n:
+            sleep_until_ns(deadline)
+            woke = now()
+            row = k % stats.capacity
+            stats.record_wakeup(row, woke - deadline)
+            t0 = perf()
+            if self.plant is not None:
+                self.plant.advance(self.period_s)
+            stats.plant_ns[row] = perf() - t0
+            self.clock.cycle = k
+            self.clock.now_s = (deadline - start) / 1e9 + self.period_s
+            ok = self._cycle(row)
+            next_deadline = deadline + period_ns
+            overrun = now() > next_deadline
+            stats.close_cycle(row, self._compute_ns if ok else perf() - t0, overrun)
+            if not ok:
+                status = "fault"
+                break
+            if self._stop_requested:
+                status = "stopped"
+                break
+            k += 1
+            deadline = next_deadline
+            if overrun:
+                if self.overrun_policy is OverrunPolicy.FAULT and stats.consecutive_overruns >= self.fault_after:
+                    self._fault = f"{stats.consecutive_overruns} deadline overruns in a row (limit {self.fault_after})"
+                    self._shutdown()
+                    status = "fault"
+                    break
+                if self.overrun_policy is OverrunPolicy.SKIP:
+                    late = now() - deadline
+                    if late > 0:
+                        skip = late // period_ns + 1
+                        skip = min(skip, n - k)
+                        stats.skipped_cycles += skip
+                        k += skip
+                        deadline += skip * period_ns
+        wall_s = (now() - start + period_ns) / 1e9
+        if status != "fault":
+            self._shutdown()
+        return status, wall_s
