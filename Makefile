@@ -28,6 +28,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_kinematics.py --out out/bench/kinematics.json
 	$(BIN)/python benchmarks/bench_twin.py --out out/bench/twin.json
+	$(BIN)/python benchmarks/bench_rt.py --out out/bench/rt.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -62,3 +62,30 @@ def test_twin_benchmark_quick_run(tmp_path: Path) -> None:
         assert case["rtf"] > 0 and case["physics_step_s"] == 1e-3
         assert case["closure_max_m"] <= 1e-6
     assert report["machine"]["cpu_count"] >= 1
+
+
+def test_rt_benchmark_quick_run(tmp_path: Path) -> None:
+    out = tmp_path / "rt.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    run = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "bench_rt.py"), "--quick", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=180,
+        check=False,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = json.loads(out.read_text())
+    cases = report["cases"]
+    assert cases["cycle"]["compute_us"]["samples"] == 1000
+    assert cases["lockstep"]["status"] == "completed" and cases["lockstep"]["realtime_factor"] > 0
+    assert [c["id"] for c in cases["realtime"]] == [
+        "no SCHED_FIFO",
+        "SCHED_FIFO 80",
+        "SCHED_FIFO 80 + 200 µs spin",
+    ]
+    for case in cases["realtime"]:
+        assert case["status"] == "completed"
+        assert case["wakeup_latency_us"]["samples"] == case["cycles"]
+    assert cases["realtime"][0]["took_effect"]["sched_fifo"] is False

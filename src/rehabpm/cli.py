@@ -460,9 +460,9 @@ def render(
             show_default=False,
         ),
     ] = None,
-    out: Annotated[
-        Path, typer.Option("--out", metavar="FILE", help="PNG file to write.")
-    ] = Path("robot.png"),
+    out: Annotated[Path, typer.Option("--out", metavar="FILE", help="PNG file to write.")] = Path(
+        "robot.png"
+    ),
     robot: RobotOption = None,
     width: Annotated[int, typer.Option(help="Image width, pixels (<= 1280).")] = 960,
     height: Annotated[int, typer.Option(help="Image height, pixels (<= 960).")] = 720,
@@ -497,14 +497,21 @@ def _deployment_errors():
 
 @app.command()
 def run(
-    deployment: Annotated[Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")],
-    duration: Annotated[float, typer.Option("--duration", help="Run time, s (simulated or wall).")] = 20.0,
+    deployment: Annotated[
+        Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")
+    ],
+    duration: Annotated[
+        float, typer.Option("--duration", help="Run time, s (simulated or wall).")
+    ] = 20.0,
     out: Annotated[
-        Path | None, typer.Option("--out", metavar="DIR", help="Write summary.json and trace.npz here.")
+        Path | None,
+        typer.Option("--out", metavar="DIR", help="Write summary.json and trace.npz here."),
     ] = None,
     realtime: Annotated[
         bool | None,
-        typer.Option("--realtime/--lockstep", help="Wall clock or simulated clock. Default: the file's."),
+        typer.Option(
+            "--realtime/--lockstep", help="Wall clock or simulated clock. Default: the file's."
+        ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
 ) -> None:
@@ -554,7 +561,9 @@ def _print_run_summary(summary: dict, out: Path | None) -> None:
     )
     tracking = summary.get("tracking")
     if tracking:
-        table = _table("tracking error, measured - reference (m)", "joint", "mean", "rms", "max |.|")
+        table = _table(
+            "tracking error, measured - reference (m)", "joint", "mean", "rms", "max |.|"
+        )
         for i, joint in enumerate(tracking["joints"]):
             table.add_row(joint, *(f"{tracking[k][i]: .3e}" for k in
                                    ("mean_error_m", "rms_error_m", "max_abs_error_m")))  # fmt: skip
@@ -563,7 +572,10 @@ def _print_run_summary(summary: dict, out: Path | None) -> None:
     table = _table("cycle statistics (µs)", "quantity", "median", "p99", "max")
     table.add_row("compute", *(f"{cycle['compute_us'][k]:.1f}" for k in ("median", "p99", "max")))
     if cycle["wakeup_latency_us"]:
-        table.add_row("wake-up latency", *(f"{cycle['wakeup_latency_us'][k]:.1f}" for k in ("median", "p99", "max")))
+        table.add_row(
+            "wake-up latency",
+            *(f"{cycle['wakeup_latency_us'][k]:.1f}" for k in ("median", "p99", "max")),
+        )
     for name, stats in cycle["components_us"].items():
         table.add_row(f"  {name}", *(f"{stats[k]:.1f}" for k in ("median", "p99", "max")))
     table.add_row("overruns", str(cycle["overruns"]), "", "")
@@ -577,7 +589,9 @@ def _print_run_summary(summary: dict, out: Path | None) -> None:
 
 @app.command()
 def inspect(
-    deployment: Annotated[Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")],
+    deployment: Annotated[
+        Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")
+    ],
     dot: Annotated[bool, typer.Option("--dot", help="Print a Graphviz diagram instead.")] = False,
 ) -> None:
     """Components, ports with units, connections and execution order of a deployment."""
@@ -621,7 +635,9 @@ def _dot(deployment, graph) -> str:
     for c in graph.order:
         ins = "|".join(f"<{p}>{p}" for p in c.input_ports) or " "
         outs = "|".join(f"<{p}>{p}" for p in c.output_ports) or " "
-        lines.append(f'  {c.name} [label="{{{{{ins}}}|{c.name}\\n{type(c).__name__}|{{{outs}}}}}"];')
+        lines.append(
+            f'  {c.name} [label="{{{{{ins}}}|{c.name}\\n{type(c).__name__}|{{{outs}}}}}"];'
+        )
     for spec in graph.connections:
         (a, pa), (b, pb) = spec.source.split("."), spec.target.split(".")
         unit = graph.by_name[a].output_ports[pa].spec.unit

@@ -31,7 +31,9 @@ class EncoderCard(Component):
     def configure_hook(self) -> bool:
         robot = self.resources["robot"]
         home = self.properties.home_pose
-        self._q_home = inverse(robot.geometry, robot.geometry.home_pose if home is None else home).tolist()
+        self._q_home = inverse(
+            robot.geometry, robot.geometry.home_pose if home is None else home
+        ).tolist()
         per_count = 1.0 / (robot.drives.motor_rad_per_m * robot.cards.counts_per_motor_rad)
         self._m_per_count = per_count.tolist()
         self._modulus = 1 << robot.cards.counter_bits

@@ -42,7 +42,9 @@ class CartesianReference(Component):
 
     def configure_hook(self) -> bool:
         p = self.properties
-        start = p.start_pose if p.start_pose is not None else self.resources["robot"].geometry.home_pose
+        start = (
+            p.start_pose if p.start_pose is not None else self.resources["robot"].geometry.home_pose
+        )
         spec = p.trajectory
         self.trajectory: Trajectory
         if spec.kind == "hold":

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,9 @@ def load_deployment(path: str | Path) -> Deployment:
         if name is not None and name not in {
             f"{c.name}.{p}" for c in deployment.build().components for p in c.output_ports
         }:
-            raise DeploymentError(f"{path}: tracking.{key} = {name!r} is not an output 'component.port'")
+            raise DeploymentError(
+                f"{path}: tracking.{key} = {name!r} is not an output 'component.port'"
+            )
     return deployment
 
 
@@ -107,8 +110,12 @@ def run_deployment(
     out_dir: str | Path | None = None,
     seed: int = 0,
     progress: Callable[[CycleStatistics, float], None] | None = None,
+    activity: Mapping[str, Any] | None = None,
 ) -> Run:
-    """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``."""
+    """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
+
+    ``activity`` overrides fields of the file's ``[activity]`` (e.g. ``priority=None``).
+    """
     from rehabpm.twin import Twin
 
     deployment = load_deployment(path)
@@ -118,14 +125,14 @@ def run_deployment(
     tracking = deployment.extra.get("tracking", {})
     trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
     resources = {"robot": robot, "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio}
-    activity = deployment.activity
+    activity = deployment.activity.model_copy(update=dict(activity or {}))
     use_realtime = activity.executor == "realtime" if realtime is None else realtime
     common = {"period_s": activity.period_s, "plant": twin, "resources": resources, "trace": trace}
     if use_realtime:
         executor = RealtimeExecutor(
             graph, **common, priority=activity.priority, cpu=activity.cpu,
             lock_memory=activity.lock_memory, overrun_policy=deployment.overrun_policy,
-            fault_after=activity.fault_after,
+            fault_after=activity.fault_after, spin_s=activity.spin_s,
         )  # fmt: skip
     else:
         executor = LockstepExecutor(graph, **common)

@@ -75,7 +75,9 @@ class Component:
                     f"{'.'.join(str(p) for p in e['loc']) or '(all)'}: {e['msg']}"
                     for e in exc.errors()
                 )
-                raise ComponentError(f"component {name!r} ({type(self).__name__}): {details}") from None
+                raise ComponentError(
+                    f"component {name!r} ({type(self).__name__}): {details}"
+                ) from None
         self.state = ComponentState.PRE_OPERATIONAL
         self.error_reason = ""
         names = [p.name for p in (*self.inputs, *self.outputs)]
@@ -91,16 +93,16 @@ class Component:
         try:
             return self.input_ports[name]
         except KeyError:
-            raise ComponentError(
-                f"{self.name}: no input port {name!r} (inputs: {', '.join(self.input_ports) or 'none'})"
-            ) from None
+            known = ", ".join(self.input_ports) or "none"
+            raise ComponentError(f"{self.name}: no input port {name!r} (inputs: {known})") from None
 
     def output(self, name: str) -> OutputPort:
         try:
             return self.output_ports[name]
         except KeyError:
+            known = ", ".join(self.output_ports) or "none"
             raise ComponentError(
-                f"{self.name}: no output port {name!r} (outputs: {', '.join(self.output_ports) or 'none'})"
+                f"{self.name}: no output port {name!r} (outputs: {known})"
             ) from None
 
     # -- hooks (override) --------------------------------------------------- #

@@ -9,6 +9,7 @@ priority = 80                # SCHED_FIFO priority (realtime)
 cpu = 1                      # CPU to pin the loop to (realtime)
 overrun_policy = "count"     # "count", "skip" or "fault"
 fault_after = 10             # overruns in a row before a fault (policy "fault")
+spin_s = 0.0                 # busy-wait this long before each deadline (realtime)
 
 [[component]]
 name = "pid"
@@ -62,6 +63,7 @@ class Activity(BaseModel):
     lock_memory: bool = True
     overrun_policy: Literal["count", "skip", "fault"] = "count"
     fault_after: Annotated[int, Field(ge=1)] = 10
+    spin_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 0.0
 
 
 class _ComponentSpec(BaseModel):
@@ -98,7 +100,9 @@ class _DeploymentSpec(BaseModel):
 class Deployment:
     """A validated deployment: build its graph with :meth:`build`."""
 
-    def __init__(self, spec: _DeploymentSpec, source: Path | None, registry: Mapping[str, type[Component]]):
+    def __init__(
+        self, spec: _DeploymentSpec, source: Path | None, registry: Mapping[str, type[Component]]
+    ):
         self.spec = spec
         self.source = source
         self.registry = dict(registry)
@@ -124,13 +128,17 @@ class Deployment:
             raw = tomllib.loads(path.read_text(encoding="utf-8"))
         except OSError as exc:
             raise DeploymentError(f"{path}: cannot read deployment ({exc})") from exc
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise DeploymentError(f"{path}: not valid TOML ({exc})") from exc
         return cls.from_mapping(raw, registry, source=path)
 
     @classmethod
     def from_mapping(
-        cls, raw: Mapping[str, Any], registry: Mapping[str, type[Component]], *, source: Path | None = None
+        cls,
+        raw: Mapping[str, Any],
+        registry: Mapping[str, type[Component]],
+        *,
+        source: Path | None = None,
     ) -> Deployment:
         where = str(source) if source is not None else "deployment"
         try:
@@ -153,8 +161,9 @@ class Deployment:
         for i, c in enumerate(self.spec.component):
             cls = self.registry.get(c.type)
             if cls is None:
+                known = ", ".join(sorted(self.registry))
                 problems.append(
-                    f"component[{i}] {c.name!r}: unknown type {c.type!r} (known: {', '.join(sorted(self.registry))})"
+                    f"component[{i}] {c.name!r}: unknown type {c.type!r} (known: {known})"
                 )
                 continue
             try:
@@ -163,4 +172,9 @@ class Deployment:
                 problems.append(f"component[{i}]: {exc}")
         if problems:
             raise DeploymentError("\n  ".join(["invalid components:", *problems]))
-        return Graph(components, self.connections)
+        graph = Graph(components, self.connections)
+        outputs = {f"{c.name}.{p}" for c in components for p in c.output_ports}
+        unknown = [name for name in self.trace_ports if name not in outputs]
+        if unknown:
+            raise DeploymentError(f"trace.ports: {unknown} are not outputs 'component.port'")
+        return graph

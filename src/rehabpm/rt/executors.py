@@ -132,11 +132,14 @@ class Executor:
         order = self.graph.order
         self.statistics = CycleStatistics(n_cycles, [c.name for c in order])
         self._trace = {
-            name: np.zeros((n_cycles, *self._port(name).spec.shape), dtype=self._port(name).spec.dtype)
+            name: np.zeros(
+                (n_cycles, *self._port(name).spec.shape), dtype=self._port(name).spec.dtype
+            )
             for name in self.trace_names
         }
         self._trace_ports = [(self._trace[n], self._port(n)) for n in self.trace_names]
         self._trace_time = np.zeros(n_cycles)
+        self._traced_rows = 0
         self._fault = None
         self._stop_requested = False
         self.clock.now_s = 0.0
@@ -144,7 +147,8 @@ class Executor:
         for component in order:
             if component.state is ComponentState.PRE_OPERATIONAL:
                 if not component.configure(self.resources):
-                    raise RunError(f"{component.name} refused to configure: {component.error_reason or 'configure_hook returned False'}")
+                    why = component.error_reason or "configure_hook returned False"
+                    raise RunError(f"{component.name} refused to configure: {why}")
         started = []
         for component in order:
             try:
@@ -186,15 +190,18 @@ class Executor:
                 return False
             component_ns[i] = clock() - t0
         self._compute_ns = clock() - start
-        if self._trace_ports and row < self._trace_time.shape[0]:
-            self._trace_time[row] = self.clock.now_s
+        # Traced rows are the completed cycles, in order (none for a fault cycle).
+        traced = self._traced_rows
+        if traced < self._trace_time.shape[0]:
+            self._trace_time[traced] = self.clock.now_s
             for array, port in self._trace_ports:
-                array[row] = port.value
+                array[traced] = port.value
+            self._traced_rows = traced + 1
         return True
 
     def _result(self, status: str, wall_s: float, extra: dict) -> RunResult:
         stats = self.statistics
-        n = min(stats.cycles, self._trace_time.shape[0])
+        n = self._traced_rows if self._trace_ports else 0
         return RunResult(
             status=status,
             fault=self._fault,
@@ -223,7 +230,9 @@ class LockstepExecutor(Executor):
     ) -> RunResult:
         n = round(duration_s / self.period_s)
         if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
-            raise ValueError(f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s")
+            raise ValueError(
+                f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s"
+            )
         self._prepare(n)
         stats = self.statistics
         clock = time.perf_counter_ns
@@ -233,7 +242,11 @@ class LockstepExecutor(Executor):
             row = k
             t0 = clock()
             if self.plant is not None:
-                self.plant.advance(self.period_s)
+                try:
+                    self.plant.advance(self.period_s)
+                except BaseException:
+                    self._shutdown()  # the cards go safe before the error leaves
+                    raise
             stats.plant_ns[row] = clock() - t0
             self.clock.cycle = k
             self.clock.now_s = (k + 1) * self.period_s
@@ -252,7 +265,16 @@ class LockstepExecutor(Executor):
             self._shutdown()
         if progress is not None:
             progress(stats, self.clock.now_s)
-        return self._result(status, wall_s, {})
+        simulated = {"taken": False, "detail": "lockstep executor: simulated clock"}
+        keys = (
+            "absolute_sleep",
+            "sched_fifo",
+            "affinity",
+            "locked_memory",
+            "timer_slack",
+            "gc_frozen",
+        )
+        return self._result(status, wall_s, {"realtime": {key: simulated for key in keys}})
 
 
 class RealtimeExecutor(Executor):
@@ -273,10 +295,14 @@ class RealtimeExecutor(Executor):
         lock_memory: bool = True,
         overrun_policy: OverrunPolicy = OverrunPolicy.COUNT,
         fault_after: int = 10,
+        spin_s: float = 0.0,
     ) -> None:
         super().__init__(graph, period_s=period_s, plant=plant, resources=resources, trace=trace)
         if fault_after < 1:
             raise ValueError(f"executor: fault_after must be >= 1, got {fault_after}")
+        if not 0.0 <= spin_s < period_s:
+            raise ValueError(f"executor: spin_s must be in [0, period_s), got {spin_s}")
+        self.spin_ns = round(spin_s * 1e9)
         self.priority = priority
         self.cpu = cpu
         self.lock_memory = lock_memory
@@ -291,11 +317,15 @@ class RealtimeExecutor(Executor):
         progress_interval_s: float = 0.25,
     ) -> RunResult:
         n = round(duration_s / self.period_s)
-        if n < 1:
-            raise ValueError(f"run: duration {duration_s} s must be at least one period {self.period_s} s")
+        if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
+            raise ValueError(
+                f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s"
+            )
         self._prepare(n)
         outcome: dict[str, Any] = {}
-        thread = threading.Thread(target=self._loop, args=(n, outcome), name="rehabpm-rt", daemon=True)
+        thread = threading.Thread(
+            target=self._loop, args=(n, outcome), name="rehabpm-rt", daemon=True
+        )
         thread.start()
         while thread.is_alive():
             thread.join(progress_interval_s)
@@ -305,7 +335,7 @@ class RealtimeExecutor(Executor):
             raise outcome["error"]
         return self._result(outcome["status"], outcome["wall_s"], {
             "realtime": outcome["setup"], "overrun_policy": self.overrun_policy.value,
-            "fault_after": self.fault_after,
+            "fault_after": self.fault_after, "spin_s": self.spin_ns / 1e9,
         })  # fmt: skip
 
     def _loop(self, n: int, outcome: dict) -> None:
@@ -313,7 +343,7 @@ class RealtimeExecutor(Executor):
         try:
             outcome["setup"] = setup.apply()
             outcome["status"], outcome["wall_s"] = self._timed_loop(n)
-        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+        except BaseException as exc:
             self._shutdown()
             outcome["error"] = exc
         finally:
@@ -328,10 +358,18 @@ class RealtimeExecutor(Executor):
         status = "completed"
         k = 0
         deadline = start
+        spin_ns = self.spin_ns
         while k < n:
-            sleep_until_ns(deadline)
+            if spin_ns:
+                # Sleep to shortly before the deadline, then spin: the CPU stays
+                # awake (no C-state exit, warm caches) at the cost of spin_s per cycle.
+                sleep_until_ns(deadline - spin_ns)
+                while now() < deadline:
+                    pass
+            else:
+                sleep_until_ns(deadline)
             woke = now()
-            row = k % stats.capacity
+            row = stats.slot()  # executed cycles, not deadlines (skips leave no gaps)
             stats.record_wakeup(row, woke - deadline)
             t0 = perf()
             if self.plant is not None:
@@ -352,8 +390,14 @@ class RealtimeExecutor(Executor):
             k += 1
             deadline = next_deadline
             if overrun:
-                if self.overrun_policy is OverrunPolicy.FAULT and stats.consecutive_overruns >= self.fault_after:
-                    self._fault = f"{stats.consecutive_overruns} deadline overruns in a row (limit {self.fault_after})"
+                if (
+                    self.overrun_policy is OverrunPolicy.FAULT
+                    and stats.consecutive_overruns >= self.fault_after
+                ):
+                    self._fault = (
+                        f"{stats.consecutive_overruns} deadline overruns in a row "
+                        f"(limit {self.fault_after})"
+                    )
                     self._shutdown()
                     status = "fault"
                     break

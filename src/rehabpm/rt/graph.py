@@ -50,7 +50,9 @@ class ConnectionSpec:
 class Graph:
     """Components and connections, built once; ``order`` is the execution order."""
 
-    def __init__(self, components: Sequence[Component], connections: Sequence[ConnectionSpec]) -> None:
+    def __init__(
+        self, components: Sequence[Component], connections: Sequence[ConnectionSpec]
+    ) -> None:
         self.components = list(components)
         self.connections = list(connections)
         self.by_name = {c.name: c for c in self.components}
@@ -80,13 +82,14 @@ class Graph:
                         f"{spec.target} is {y!r})"
                     )
             if spec.kind not in ("latest", "buffer"):
-                problems.append(f"{spec.describe()}: kind must be 'latest' or 'buffer', got {spec.kind!r}")
+                problems.append(
+                    f"{spec.describe()}: kind must be 'latest' or 'buffer', got {spec.kind!r}"
+                )
             elif spec.kind == "buffer" and spec.size < 1:
                 problems.append(f"{spec.describe()}: a buffer needs size >= 1, got {spec.size}")
             if spec.target in connected:
-                problems.append(
-                    f"{spec.target} has two connections ({connected[spec.target].source} and {spec.source})"
-                )
+                first = connected[spec.target].source
+                problems.append(f"{spec.target} has two connections ({first} and {spec.source})")
             connected[spec.target] = spec
             accepted.append((spec, source, target))
             if not spec.delayed:
@@ -94,8 +97,10 @@ class Graph:
         for component in self.components:
             for port in component.input_ports.values():
                 if port.spec.required and port.full_name not in connected:
-                    problems.append(f"required input {port.full_name} ({port.spec.describe()}) is not connected")
-        order, loop = _topological(names, edges)
+                    problems.append(
+                        f"required input {port.full_name} ({port.spec.describe()}) is not connected"
+                    )
+        order, loop = ([], []) if len(set(names)) != len(names) else _topological(names, edges)
         if loop:
             problems.append(
                 "algebraic loop " + " -> ".join(loop) + " (declare one of its connections delayed)"
@@ -103,7 +108,11 @@ class Graph:
         if problems:
             raise GraphError("the component graph is invalid:\n  " + "\n  ".join(problems))
         for spec, source, target in accepted:
-            link = LatestConnection(source) if spec.kind == "latest" else BufferConnection(source, spec.size)
+            link = (
+                LatestConnection(source)
+                if spec.kind == "latest"
+                else BufferConnection(source, spec.size)
+            )
             target.connection = link
             self.links.append((spec, link))
         self.order = [self.by_name[n] for n in order]
@@ -112,13 +121,19 @@ class Graph:
         component_name, _, port_name = text.partition(".")
         component = self.by_name.get(component_name)
         if component is None or not port_name:
-            problems.append(f"{spec.describe()}: {text!r} is not 'component.port' of a declared component")
+            problems.append(
+                f"{spec.describe()}: {text!r} is not 'component.port' of a declared component"
+            )
             return None
         ports = component.output_ports if direction == "output" else component.input_ports
         port = ports.get(port_name)
         if port is None:
             other = component.input_ports if direction == "output" else component.output_ports
-            hint = f" ({port_name!r} is an {'input' if direction == 'output' else 'output'})" if port_name in other else ""
+            hint = (
+                f" ({port_name!r} is an {'input' if direction == 'output' else 'output'})"
+                if port_name in other
+                else ""
+            )
             problems.append(
                 f"{spec.describe()}: {component_name} has no {direction} port {port_name!r}{hint}; "
                 f"its {direction}s: {', '.join(ports) or 'none'}"
@@ -127,8 +142,13 @@ class Graph:
 
 
 def _topological(names: list[str], edges: dict[str, set[str]]) -> tuple[list[str], list[str]]:
-    """Kahn's sort keeping declaration order among ready nodes; ``(order, loop)``."""
-    indegree = {n: 0 for n in names}
+    """Kahn's sort keeping declaration order among ready nodes; ``(order, loop)``.
+
+    ``names`` must be unique. When the flow is not acyclic, ``loop`` is one
+    cycle of it, first node repeated at the end.
+    """
+    position = {n: i for i, n in enumerate(names)}
+    indegree = dict.fromkeys(names, 0)
     for targets in edges.values():
         for t in targets:
             indegree[t] += 1
@@ -137,21 +157,25 @@ def _topological(names: list[str], edges: dict[str, set[str]]) -> tuple[list[str
     while ready:
         node = ready.pop(0)
         order.append(node)
-        for t in sorted(edges[node], key=names.index):
+        for t in sorted(edges[node], key=position.__getitem__):
             indegree[t] -= 1
             if indegree[t] == 0:
                 ready.append(t)
-                ready.sort(key=names.index)
-    if len(order) == len(set(names)):
+                ready.sort(key=position.__getitem__)
+    if len(order) == len(names):
         return order, []
-    # Find one loop among the remaining nodes, to name it.
-    remaining = [n for n in names if n not in order]
-    start = remaining[0]
-    path, seen = [start], {start}
-    node = start
-    while True:
-        node = next(t for t in sorted(edges[node], key=names.index) if t in remaining)
-        if node in seen:
-            return order, [*path[path.index(node):], node]
-        path.append(node)
-        seen.add(node)
+    # Every remaining node lies on or downstream of a cycle; walk back along
+    # incoming edges (each remaining node has one from another remaining
+    # node) until a node repeats: that closes a cycle.
+    remaining = set(names) - set(order)
+    incoming = {n: [m for m in names if m in remaining and n in edges[m]] for n in remaining}
+    node = min(remaining, key=position.__getitem__)
+    walk: list[str] = []
+    while node not in walk:
+        walk.append(node)
+        node = incoming[node][0]
+    cycle = walk[walk.index(node) :]
+    cycle.reverse()  # along the data flow
+    first = min(range(len(cycle)), key=lambda i: position[cycle[i]])
+    cycle = cycle[first:] + cycle[:first]  # start at the first declared component
+    return order, [*cycle, cycle[0]]

@@ -99,7 +99,7 @@ class LatestConnection:
     """Latest value: the reader sees the writer's value; freshness from the sample counter."""
 
     kind = "latest"
-    __slots__ = ("source", "_seen")
+    __slots__ = ("_seen", "source")
 
     def __init__(self, source: OutputPort) -> None:
         self.source = source

@@ -5,6 +5,7 @@
 - ``SCHED_FIFO`` at a priority, for the calling thread;
 - CPU affinity of the calling thread;
 - ``mlockall`` (no page faults from swapped-out memory);
+- no timer slack (``PR_SET_TIMERSLACK``) for the thread's sleeps;
 - the garbage collector frozen (``gc.freeze``) and disabled during the loop.
 
 Nothing here raises when refused: each call returns what took effect and why
@@ -25,6 +26,7 @@ _CLOCK_MONOTONIC = 1
 _TIMER_ABSTIME = 1
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+_PR_SET_TIMERSLACK = 29
 
 
 class _Timespec(ctypes.Structure):
@@ -78,6 +80,7 @@ class RealtimeSetup:
             "sched_fifo": self._sched_fifo(),
             "affinity": self._affinity(),
             "locked_memory": self._mlockall(),
+            "timer_slack": self._timer_slack(),
         }  # fmt: skip
         self._gc_was_enabled = gc.isenabled()
         gc.collect()
@@ -128,6 +131,15 @@ class RealtimeSetup:
             self._old_affinity = None
             return {"taken": False, "detail": f"CPU {self.cpu} refused: {exc}"}
         return {"taken": True, "detail": f"pinned to CPU {self.cpu}"}
+
+    def _timer_slack(self) -> dict:
+        # Linux adds up to 50 us of "timer slack" to a normal thread's sleeps
+        # (none for SCHED_FIFO threads); 1 ns asks for none.
+        if _LIBC is None or not hasattr(_LIBC, "prctl"):
+            return {"taken": False, "detail": "prctl not available"}
+        if _LIBC.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) != 0:
+            return {"taken": False, "detail": f"prctl refused: {os.strerror(ctypes.get_errno())}"}
+        return {"taken": True, "detail": "PR_SET_TIMERSLACK 1 ns"}
 
     def _mlockall(self) -> dict:
         if not self.lock_memory:

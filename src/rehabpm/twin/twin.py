@@ -475,7 +475,8 @@ class Twin:
         drives = robot.drives
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
         self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
-        self._counts_per_m_list = (self._motor_rad_per_m * robot.cards.counts_per_motor_rad).tolist()
+        counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
+        self._counts_per_m_list = counts_per_m.tolist()
         self._index_angle = robot.cards.index_angle_rad.tolist()
         self._friction_n = self._physics.default_frictionloss.copy()
         # State of the step loop as plain floats and ints: per-call numpy
