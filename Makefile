@@ -15,7 +15,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/rehabpm demo --out out/demo
+	$(BIN)/rehabpm experiment paper --out runs/paper
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
@@ -31,4 +31,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_rt.py --out out/bench/rt.json
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out runs .pytest_cache .hypothesis

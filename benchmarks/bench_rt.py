@@ -117,18 +117,37 @@ def main(argv: list[str] | None = None) -> int:
     table = Table(title="paper scheme on the twin, 1 kHz")
     for col in ("case", "median", "p99", "p99.9", "max", "overruns", "target", "met"):
         table.add_column(col)
+
     def stats_row(label: str, st: dict, *extra: str) -> None:
         cells = [f"{st[k]:.1f}" for k in ("median", "p99", "p99_9", "max")]
         table.add_row(label, *cells, *extra)
 
     yes_no = {True: "yes", False: "NO"}
-    stats_row("cycle compute (µs), lockstep", cases["cycle"]["compute_us"], "", "p99 <= 100",
-              yes_no[cases["cycle"]["met"]])  # fmt: skip
-    table.add_row("lockstep real-time factor", f"{lock['realtime_factor']:.1f}", "", "", "", "",
-                  ">= 10", yes_no[cases["lockstep"]["met"]])  # fmt: skip
+    stats_row(
+        "cycle compute (µs), lockstep",
+        cases["cycle"]["compute_us"],
+        "",
+        "p99 <= 100",
+        yes_no[cases["cycle"]["met"]],
+    )
+    table.add_row(
+        "lockstep real-time factor",
+        f"{lock['realtime_factor']:.1f}",
+        "",
+        "",
+        "",
+        "",
+        ">= 10",
+        yes_no[cases["lockstep"]["met"]],
+    )
     for case in cases["realtime"]:
-        stats_row(f"wake-up latency (µs), {case['id']}", case["wakeup_latency_us"],
-                  str(case["overruns"]), "", "")  # fmt: skip
+        stats_row(
+            f"wake-up latency (µs), {case['id']}",
+            case["wakeup_latency_us"],
+            str(case["overruns"]),
+            "",
+            "",
+        )
         stats_row(f"  compute (µs), {case['id']}", case["compute_us"], "", "", "")
     console.print(table)
     machine = machine_info()

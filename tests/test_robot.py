@@ -18,7 +18,7 @@ AMPLIFIER_LINES = (
     "[amplifier]\n",
     "supply_voltage_v = 24.0\n",
     "full_duty_input_v = 5.0\n",
-    "current_limit_a = 6.0\n",
+    "current_limit_a = 20.0\n",
 )
 
 
@@ -101,7 +101,7 @@ def test_paper_values_reach_the_dataclasses(paper) -> None:
     assert not d.screw_lead_m.flags.writeable
 
     a = paper.amplifier
-    assert (a.supply_voltage_v, a.full_duty_input_v, a.current_limit_a) == (24.0, 5.0, 6.0)
+    assert (a.supply_voltage_v, a.full_duty_input_v, a.current_limit_a) == (24.0, 5.0, 20.0)
 
     c = paper.cards
     assert c.counts_per_turn == 500

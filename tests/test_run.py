@@ -18,11 +18,14 @@ runner = CliRunner()
 
 # Fields that depend on the machine's speed, not on the run's values.
 TIMING_KEYS = {"wall_s", "realtime_factor", "compute_us", "plant_us", "components_us", "software"}
+# ... and the output folder, which differs between the two runs.
+PLACE_KEYS = {"directory"}
 
 
 def without_timings(value):
     if isinstance(value, dict):
-        return {k: without_timings(v) for k, v in value.items() if k not in TIMING_KEYS}
+        skip = TIMING_KEYS | PLACE_KEYS
+        return {k: without_timings(v) for k, v in value.items() if k not in skip}
     return value
 
 
@@ -76,9 +79,14 @@ def test_the_control_action_does_not_jump_at_start(lockstep_run):
     assert np.max(np.abs(u[:3])) < 1e-3  # V, while the brakes let go
 
 
-def test_two_lockstep_runs_are_identical(lockstep_run):
-    first, _ = lockstep_run
-    second = run_deployment(PAPER_PID, duration_s=4.0)
+def test_two_lockstep_runs_are_identical(lockstep_run, tmp_path):
+    from rehabpm.experiments.paper import load_recording
+
+    first, first_dir = lockstep_run
+    second = run_deployment(PAPER_PID, duration_s=4.0, out_dir=tmp_path)
+    a, b = load_recording(first_dir / "recording"), load_recording(tmp_path / "recording")
+    for field in ("time_s", "q", "v", "q_ref", "u", "pose_ref", "pose_measured", "q_true"):
+        assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), field
     assert without_timings(first.summary) == without_timings(second.summary)
     assert first.result.trace.keys() == second.result.trace.keys()
     for name, values in first.result.trace.items():

@@ -524,21 +524,34 @@ def run(
     with _errors_to_exit():
         try:
             with Progress(
-                TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                TimeElapsedColumn(), console=_stderr, transient=True,
-            ) as bar:  # fmt: skip
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeElapsedColumn(),
+                console=_stderr,
+                transient=True,
+            ) as bar:
                 task = bar.add_task(f"running {deployment.name}", total=duration, info="")
 
                 def progress(stats, now_s: float) -> None:
-                    bar.update(task, completed=now_s, info=(
-                        f"{stats.cycles} cycles, compute {stats.last_compute_ns / 1e3:6.1f} µs, "
-                        f"max {stats.max_compute_ns / 1e3:6.1f} µs, overruns {stats.overruns}"
-                    ))  # fmt: skip
+                    bar.update(
+                        task,
+                        completed=now_s,
+                        info=(
+                            f"{stats.cycles} cycles, "
+                            f"compute {stats.last_compute_ns / 1e3:6.1f} µs, "
+                            f"max {stats.max_compute_ns / 1e3:6.1f} µs, overruns {stats.overruns}"
+                        ),
+                    )
 
                 result = run_deployment(
-                    deployment, duration_s=duration, realtime=realtime, out_dir=out, seed=seed,
+                    deployment,
+                    duration_s=duration,
+                    realtime=realtime,
+                    out_dir=out,
+                    seed=seed,
                     progress=progress,
-                )  # fmt: skip
+                )
         except errors as exc:
             _print_error(str(exc))
             raise typer.Exit(EXIT_ERROR) from None
@@ -565,8 +578,13 @@ def _print_run_summary(summary: dict, out: Path | None) -> None:
             "tracking error, measured - reference (m)", "joint", "mean", "rms", "max |.|"
         )
         for i, joint in enumerate(tracking["joints"]):
-            table.add_row(joint, *(f"{tracking[k][i]: .3e}" for k in
-                                   ("mean_error_m", "rms_error_m", "max_abs_error_m")))  # fmt: skip
+            table.add_row(
+                joint,
+                *(
+                    f"{tracking[k][i]: .3e}"
+                    for k in ("mean_error_m", "rms_error_m", "max_abs_error_m")
+                ),
+            )
         _stdout.print(table)
     cycle = summary["cycle"]
     table = _table("cycle statistics (µs)", "quantity", "median", "p99", "max")
@@ -617,10 +635,12 @@ def inspect(
     table = _table("components in execution order", "#", "name", "type", "inputs", "outputs")
     for i, c in enumerate(graph.order):
         table.add_row(
-            str(i + 1), c.name, type(c).__name__,
+            str(i + 1),
+            c.name,
+            type(c).__name__,
             "\n".join(p.spec.describe() for p in c.input_ports.values()) or "-",
             "\n".join(p.spec.describe() for p in c.output_ports.values()) or "-",
-        )  # fmt: skip
+        )
     _stdout.print(table)
     table = _table("connections", "from", "to", "kind")
     for spec in graph.connections:
@@ -645,3 +665,143 @@ def _dot(deployment, graph) -> str:
         lines.append(f'  {a}:{pa} -> {b}:{pb} [label="{unit}"{style}];')
     lines.append("}")
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- #
+# The paper's experiment, reports, recovery of recordings
+# --------------------------------------------------------------------------- #
+
+experiment_app = typer.Typer(help="The paper's experiments on the twin.", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")
+
+
+def _print_table3(results: dict) -> None:
+    table = _table(
+        "Table 3: mean joint error (m), measured - reference",
+        "movement",
+        "joint",
+        "this run",
+        "paper",
+        "rms",
+        "max |e|",
+    )
+    for name, m in results.items():
+        for i, joint in enumerate(m["joints"]):
+            table.add_row(
+                name,
+                joint,
+                f"{m['mean_error_m'][i]: .3e}",
+                f"{m['paper']['mean_error_m'][i]: .3e}",
+                f"{m['rms_error_m'][i]:.3e}",
+                f"{m['max_abs_error_m'][i]:.3e}",
+            )
+    _stdout.print(table)
+    table = _table(
+        "phase offset (ms), shift registration",
+        "movement",
+        "per joint",
+        "mean ± std",
+        "per cycle",
+        "paper",
+    )
+    for name, m in results.items():
+        p = m["phase_offset_s"]
+        c = p.get("per_cycle")
+        paper = m["paper"]["phase_offset_s"]
+        table.add_row(
+            name,
+            ", ".join(f"{v * 1e3:.1f}" for v in p["per_joint"]),
+            f"{p['mean'] * 1e3:.1f} ± {p['std'] * 1e3:.1f}",
+            f"{c['mean'] * 1e3:.1f} ± {c['std'] * 1e3:.1f} ({c['cycles']} cycles)" if c else "-",
+            f"{paper['mean'] * 1e3:.1f} ± {paper['std'] * 1e3:.1f}",
+        )
+    _stdout.print(table)
+
+
+@experiment_app.command("paper")
+def experiment_paper(
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Output folder.")] = Path(
+        "runs/paper"
+    ),
+    deployment: Annotated[
+        Path | None, typer.Option("--deployment", metavar="FILE", help="Default: paper_pid.toml.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
+) -> None:
+    """Both of the paper's movements on the twin: recordings, metrics, figures, report.html."""
+    import time
+
+    from rehabpm.experiments.paper import PAPER_PID, run_paper_experiment
+
+    start = time.perf_counter()
+    with _errors_to_exit():
+        try:
+            results = run_paper_experiment(out, deployment=deployment or PAPER_PID, seed=seed)
+        except (*_deployment_errors(), ValueError) as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+    _print_table3(results)
+    _stdout.print(
+        f"wrote {out}/report.html and, per movement, recording/, metrics.json, figures "
+        f"({time.perf_counter() - start:.1f} s)"
+    )
+
+
+@app.command()
+def report(
+    recording: Annotated[
+        Path,
+        typer.Argument(
+            metavar="RECORDING", help="A recording folder, a run folder or a .mcap file."
+        ),
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", metavar="DIR", help="Where to write (default: beside it)."),
+    ] = None,
+) -> None:
+    """Recompute metrics.json and the figures from any recording."""
+    from rehabpm.experiments.paper import load_recording, metrics_from_recording
+    from rehabpm.reports.experiment import write_figures
+
+    with _errors_to_exit():
+        folder = recording.parent if recording.suffix == ".mcap" else recording
+        if (folder / "recording").is_dir():
+            folder = folder / "recording"
+        target = out or folder.parent
+        experiment = folder.parent / "experiment.json"
+        extra = {}
+        if experiment.is_file():
+            info = json.loads(experiment.read_text())
+            extra = {
+                "steady_interval_s": tuple(info["steady_interval_s"]),
+                "period_s": info["cycle_period_s"],
+            }
+        try:
+            metrics = metrics_from_recording(folder, **extra)
+            figures = write_figures(load_recording(folder), target, title=folder.parent.name)
+        except ValueError as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+        target.mkdir(parents=True, exist_ok=True)
+        (target / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    _stdout.print(f"wrote {target / 'metrics.json'} and {len(figures)} figures")
+
+
+@app.command()
+def recover(
+    run_dir: Annotated[
+        Path, typer.Argument(metavar="RUN_DIR", help="A run folder or its recording/.")
+    ],
+) -> None:
+    """Rebuild complete recording files from what a killed run flushed."""
+    from rehabpm.bridges.mcap import recover as recover_bag
+
+    with _errors_to_exit():
+        folder = run_dir / "recording" if (run_dir / "recording").is_dir() else run_dir
+        report_ = recover_bag(folder)
+    _stdout.print(f"recovered {folder}: {json.dumps(report_, default=str)}")
+
+
+if __name__ == "__main__":
+    app()

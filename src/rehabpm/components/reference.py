@@ -8,7 +8,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from rehabpm.components._common import Finite4, Positive, pose_port
 from rehabpm.rt import Component
-from rehabpm.trajectories import Hold, Sinusoid, Trajectory
+from rehabpm.trajectories import (
+    Hold,
+    Sinusoid,
+    Trajectory,
+    TrajectoryError,
+    paper_movement_1,
+    paper_movement_2,
+)
 
 
 class SinusoidSpec(BaseModel):
@@ -26,9 +33,18 @@ class HoldSpec(BaseModel):
     kind: Literal["hold"]
 
 
+class PaperMovementSpec(BaseModel):
+    """``kind = "paper_movement_1"`` or ``"paper_movement_2"``; ``parameters`` as in
+    :class:`rehabpm.trajectories.PaperMovement1` / ``PaperMovement2`` (defaults there)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["paper_movement_1", "paper_movement_2"]
+    parameters: dict = {}
+
+
 class CartesianReferenceProperties(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    trajectory: Annotated[SinusoidSpec | HoldSpec, Field(discriminator="kind")]
+    trajectory: Annotated[SinusoidSpec | HoldSpec | PaperMovementSpec, Field(discriminator="kind")]
     start_pose: Finite4 | None = None
     """Where the trajectory starts; default: the robot's home pose."""
 
@@ -47,7 +63,16 @@ class CartesianReference(Component):
         )
         spec = p.trajectory
         self.trajectory: Trajectory
-        if spec.kind == "hold":
+        geometry = self.resources["robot"].geometry
+        if spec.kind in ("paper_movement_1", "paper_movement_2"):
+            factory = paper_movement_1 if spec.kind == "paper_movement_1" else paper_movement_2
+            try:
+                self.trajectory = factory(geometry, **spec.parameters)
+            except (TrajectoryError, TypeError, ValueError) as exc:
+                # Refused before motion: the component stays PreOperational.
+                self.error_reason = f"{spec.kind}: {exc}"
+                return False
+        elif spec.kind == "hold":
             self.trajectory = Hold(start)
         else:
             self.trajectory = Sinusoid(

@@ -71,15 +71,10 @@ def robot_of(deployment: Deployment) -> Robot:
 
 
 def tracking_metrics(measured: np.ndarray, reference: np.ndarray) -> dict:
-    """Mean, RMS and max |.| of ``measured - reference`` per joint, m."""
-    error = measured - reference
-    return {
-        "joints": ["q13", "q23", "q33", "q42"],
-        "mean_error_m": error.mean(axis=0).tolist(),
-        "rms_error_m": np.sqrt((error**2).mean(axis=0)).tolist(),
-        "max_abs_error_m": np.abs(error).max(axis=0).tolist(),
-        "samples": int(error.shape[0]),
-    }
+    """Mean, RMS and max |.| of ``measured - reference`` per joint, m (:mod:`rehabpm.analysis`)."""
+    from rehabpm.analysis import tracking_errors
+
+    return tracking_errors(measured, reference)
 
 
 def software_version() -> dict:
@@ -111,21 +106,36 @@ def run_deployment(
     seed: int = 0,
     progress: Callable[[CycleStatistics, float], None] | None = None,
     activity: Mapping[str, Any] | None = None,
+    properties: Mapping[str, Mapping[str, Any]] | None = None,
+    record: bool | None = None,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
-    ``activity`` overrides fields of the file's ``[activity]`` (e.g. ``priority=None``).
+    ``activity`` overrides fields of the file's ``[activity]`` (e.g. ``priority=None``);
+    ``properties`` merges properties over components' (``{"reference": {...}}``).
+    ``record`` (default: when ``out_dir`` is given) adds a
+    :class:`~rehabpm.components.recorder.Recorder` wired as the file's
+    ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``.
     """
     from rehabpm.twin import Twin
 
     deployment = load_deployment(path)
+    for name, values in (properties or {}).items():
+        deployment = deployment.with_properties(name, values)
     robot = robot_of(deployment)
     twin = Twin(robot, seed=seed)
-    graph = deployment.build()
+    activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
+    record = out_dir is not None if record is None else record
+    recording = (
+        _Recording(deployment, twin, robot, duration_s, activity_spec.period_s) if record else None
+    )
+    graph = deployment.build(*(recording.extras() if recording else ((), ())))
     tracking = deployment.extra.get("tracking", {})
     trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
     resources = {"robot": robot, "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio}
-    activity = deployment.activity.model_copy(update=dict(activity or {}))
+    if recording is not None:
+        resources.update(recording.resources())
+    activity = activity_spec
     use_realtime = activity.executor == "realtime" if realtime is None else realtime
     common = {"period_s": activity.period_s, "plant": twin, "resources": resources, "trace": trace}
     if use_realtime:
@@ -136,8 +146,15 @@ def run_deployment(
         )  # fmt: skip
     else:
         executor = LockstepExecutor(graph, **common)
-    result = executor.run(duration_s, progress=progress)
+    if recording is not None:
+        recording.start(Path(out_dir) / "recording" if out_dir is not None else None)
+    try:
+        result = executor.run(duration_s, progress=progress)
+    finally:
+        recorded = recording.stop() if recording is not None else None
     summary = summarise(deployment, result, tracking, twin)
+    if recorded is not None:
+        summary["recording"] = recorded
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -187,3 +204,53 @@ def summarise(deployment: Deployment, result: RunResult, tracking: dict, twin) -
         "closure_error_m": state.closure_error_m,
     }
     return summary
+
+
+class _Recording:
+    """The recorder component, its hand-off ring and the writer thread of one run."""
+
+    def __init__(
+        self, deployment: Deployment, twin, robot: Robot, duration_s: float, period_s: float
+    ):
+        from rehabpm.components.recorder import SIGNALS, WIDTH, Recorder
+        from rehabpm.rt import ConnectionSpec
+        from rehabpm.rt.handoff import SnapshotRing
+
+        wiring = deployment.extra.get("recording")
+        if not isinstance(wiring, dict) or set(wiring) != set(SIGNALS):
+            raise DeploymentError(
+                f"{deployment.source}: [recording] must map each of {list(SIGNALS)} to an output "
+                f"'component.port' (got {wiring!r})"
+            )
+        self.robot = robot
+        # Room for the whole run up to 60 s of rows: a writer that falls behind
+        # makes the loop drop rows (counted), never wait.
+        rows = min(round(duration_s / period_s) + 10, round(60.0 / period_s))
+        self.ring = SnapshotRing(rows, WIDTH)
+        self.twin = twin
+        self.component = Recorder("recorder")
+        self.connections = [
+            ConnectionSpec(source, f"recorder.{signal}") for signal, source in wiring.items()
+        ]
+        self.writer = None
+
+    def extras(self):
+        return [self.component], self.connections
+
+    def resources(self) -> dict:
+        return {"recording_ring": self.ring, "truth": self.twin.actuated_truth}
+
+    def start(self, directory: Path | None) -> None:
+        from rehabpm.bridges.recording import RecordingWriter
+
+        if directory is None:
+            return
+        self.writer = RecordingWriter(directory, self.ring, self.robot.geometry)
+        self.writer.start()
+
+    def stop(self) -> dict | None:
+        if self.writer is None:
+            return {"rows_offered": self.ring.offered, "rows_dropped": self.ring.dropped}
+        report = self.writer.stop()
+        report["rows_offered"] = self.ring.offered
+        return report

@@ -37,7 +37,7 @@ belong to the application (e.g. which robot), which reads them from
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -154,8 +154,28 @@ class Deployment:
         except (ComponentError, GraphError, ValueError) as exc:
             raise DeploymentError(f"{where}: {exc}") from None
 
-    def build(self) -> Graph:
-        """New component instances with their properties, connected and ordered."""
+    def with_properties(self, name: str, properties: Mapping[str, Any]) -> Deployment:
+        """A copy whose component ``name`` has ``properties`` merged over its own (validated)."""
+        spec = self.spec.model_copy(deep=True)
+        matches = [c for c in spec.component if c.name == name]
+        if not matches:
+            raise DeploymentError(f"{self.source or 'deployment'}: no component named {name!r}")
+        matches[0].properties = {**matches[0].properties, **dict(properties)}
+        try:
+            return Deployment(spec, self.source, self.registry)
+        except (ComponentError, GraphError, ValueError) as exc:
+            raise DeploymentError(f"{self.source or 'deployment'}: {exc}") from None
+
+    def build(
+        self,
+        extra_components: Sequence[Component] = (),
+        extra_connections: Sequence[ConnectionSpec] = (),
+    ) -> Graph:
+        """New component instances with their properties, connected and ordered.
+
+        ``extra_components`` and ``extra_connections`` join the file's (e.g. a
+        recorder the application adds); they are checked like the rest.
+        """
         components = []
         problems = []
         for i, c in enumerate(self.spec.component):
@@ -172,7 +192,8 @@ class Deployment:
                 problems.append(f"component[{i}]: {exc}")
         if problems:
             raise DeploymentError("\n  ".join(["invalid components:", *problems]))
-        graph = Graph(components, self.connections)
+        components.extend(extra_components)
+        graph = Graph(components, [*self.connections, *extra_connections])
         outputs = {f"{c.name}.{p}" for c in components for p in c.output_ports}
         unknown = [name for name in self.trace_ports if name not in outputs]
         if unknown:

@@ -712,6 +712,19 @@ class Twin:
 
     # -- truth ------------------------------------------------------------- #
 
+    def actuated_truth(self, out: np.ndarray) -> None:
+        """Write the true ``q`` (m), ``q_dot`` (m/s) and motor currents (A) into ``out`` ``(12,)``.
+
+        Cheap (no MuJoCo call): for recorders that sample every cycle; ``state()``
+        is the complete, slower view.
+        """
+        d = self._physics.data
+        c = self._loop
+        for k in range(N_AXES):
+            out[k] = d.qpos[c.qpos[k]]
+            out[4 + k] = d.qvel[c.dofs[k]]
+            out[8 + k] = self._current[k]
+
     def body_transforms(self) -> dict[str, np.ndarray]:
         """Pose ``T_f_body`` ``(4, 4)`` of every moving body now, by name.
 

@@ -1,0 +1,155 @@
+"""The recorder's writer: drains the loop's hand-off on its own thread into a ROS 2 bag.
+
+The :class:`~rehabpm.components.recorder.Recorder` component offers one row
+per cycle to a :class:`~rehabpm.rt.handoff.SnapshotRing`; :class:`RecordingWriter`
+drains it every ``poll_s`` on a background thread and writes ROS 2 messages
+(:mod:`rehabpm.bridges.mcap`), stamped with the executor's clock:
+
+| topic | type | content |
+|---|---|---|
+| ``/joint_states`` | sensor_msgs/msg/JointState | position: measured; velocity: estimated |
+| ``/joint_reference`` | sensor_msgs/msg/JointState | position: q_d |
+| ``/joint_command`` | sensor_msgs/msg/JointState | effort: control action (V) |
+| ``/twin/joint_states`` | sensor_msgs/msg/JointState | the twin's truth; effort: current (A) |
+| ``/pose_reference`` | geometry_msgs/msg/PoseStamped | the reference pose |
+| ``/pose_measured`` | geometry_msgs/msg/PoseStamped | ``forward`` of the measured joints |
+
+Poses are in frame ``base`` (the fixed frame ``{f}``); the orientation is the
+quaternion of ``R_f_m = Ry(pitch) Rz(yaw)``. ``forward`` runs here, off the
+loop, batched over each drained block with the reference poses as guesses.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped
+from rehabpm.components.recorder import WIDTH, column
+from rehabpm.kinematics import forward
+
+__all__ = ["FRAME_ID", "JOINT_NAMES", "TOPICS", "RecordingWriter", "pose_quaternion"]
+
+JOINT_NAMES = ("q13", "q23", "q33", "q42")
+FRAME_ID = "base"
+TOPICS = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/joint_reference": "sensor_msgs/msg/JointState",
+    "/joint_command": "sensor_msgs/msg/JointState",
+    "/twin/joint_states": "sensor_msgs/msg/JointState",
+    "/pose_reference": "geometry_msgs/msg/PoseStamped",
+    "/pose_measured": "geometry_msgs/msg/PoseStamped",
+}
+
+
+def pose_quaternion(pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of ``Ry(pitch) Rz(yaw)``."""
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (sp * sy, sp * cy, cp * sy, cp * cy)
+
+
+class RecordingWriter:
+    """Background writer of the recorder's rows into a rosbag2 (MCAP) directory."""
+
+    def __init__(
+        self,
+        directory: str | Path,
+        ring,
+        geometry,
+        *,
+        poll_s: float = 0.02,
+        segment_duration_s: float = 1.0,
+    ) -> None:
+        if ring.width != WIDTH:
+            raise ValueError(f"recording: the ring is {ring.width} wide, rows are {WIDTH}")
+        self.directory = Path(directory)
+        self.ring = ring
+        self.geometry = geometry
+        self.poll_s = poll_s
+        self.segment_duration_s = segment_duration_s
+        self.rows_written = 0
+        self.forward_failures = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._bag: Ros2BagWriter | None = None
+
+    def start(self) -> None:
+        self._bag = Ros2BagWriter(
+            self.directory, TOPICS, segment_duration_s=self.segment_duration_s
+        )
+        self._thread = threading.Thread(target=self._run, name="rehabpm-recorder", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> dict:
+        """Write what is left, close the bag; returns the counts."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        if self._error is not None:
+            raise RuntimeError(f"recording failed: {self._error}") from self._error
+        return {
+            "rows_written": self.rows_written,
+            "rows_dropped": self.ring.dropped,
+            "forward_failures": self.forward_failures,
+            "directory": str(self.directory),
+        }
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.wait(self.poll_s):
+                self._write(self.ring.drain())
+            self._write(self.ring.drain())
+        except BaseException as exc:  # reported by stop()
+            self._error = exc
+        finally:
+            if self._bag is not None:
+                self._bag.close()
+
+    def _write(self, rows: np.ndarray) -> None:
+        if rows.shape[0] == 0:
+            return
+        bag = self._bag
+        q = rows[:, column("q")]
+        pose_ref = rows[:, column("pose_ref")]
+        result = forward(self.geometry, q, guess=pose_ref)
+        self.forward_failures += int(np.count_nonzero(~result.converged))
+        names = JOINT_NAMES
+        for k in range(rows.shape[0]):
+            row = rows[k]
+            stamp = round(float(row[0]) * 1e9)
+            bag.write(
+                "/joint_states",
+                stamp,
+                joint_state(stamp, names, position=row[column("q")], velocity=row[column("v")]),
+            )
+            bag.write(
+                "/joint_reference", stamp, joint_state(stamp, names, position=row[column("q_ref")])
+            )
+            bag.write("/joint_command", stamp, joint_state(stamp, names, effort=row[column("u")]))
+            if not np.isnan(row[column("q_true")][0]):
+                truth = joint_state(
+                    stamp,
+                    names,
+                    position=row[column("q_true")],
+                    velocity=row[column("q_dot_true")],
+                    effort=row[column("current_true")],
+                )
+                bag.write("/twin/joint_states", stamp, truth)
+            poses = (
+                ("/pose_reference", row[column("pose_ref")]),
+                ("/pose_measured", result.pose[k]),
+            )
+            for topic, pose in poses:
+                if not np.all(np.isfinite(pose)):
+                    continue
+                qx, qy, qz, qw = pose_quaternion(float(pose[2]), float(pose[3]))
+                message = pose_stamped(
+                    stamp, float(pose[0]), 0.0, float(pose[1]), qx, qy, qz, qw, FRAME_ID
+                )
+                bag.write(topic, stamp, message)
+            self.rows_written += 1

@@ -1,0 +1,72 @@
+"""``Recorder``: samples the loop's signals every cycle into a bounded, non-blocking hand-off.
+
+The loop never waits on recording: each cycle packs one row (the executor's
+time, the connected signals, the twin's truth when a ``truth`` resource is
+given) and offers it to a :class:`~rehabpm.rt.handoff.SnapshotRing`. A full
+ring drops the row and counts it. Writing the rows to a file happens on
+another thread (:mod:`rehabpm.bridges.recording`), which drains the ring.
+
+Row layout (``COLUMNS``): ``time_s``, then four values each of ``q`` (m,
+measured), ``v`` (m/s, estimated), ``q_ref`` (m), ``u`` (V), ``pose_ref``
+(x, z, pitch, yaw), then the truth ``q_true``, ``q_dot_true``,
+``current_true`` (NaN when there is no truth resource).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rehabpm.components._common import joints_port, pose_port
+from rehabpm.rt import Component
+
+SIGNALS = ("q", "v", "q_ref", "u", "pose_ref")
+TRUTH = ("q_true", "q_dot_true", "current_true")
+COLUMNS = ("time_s", *SIGNALS, *TRUTH)
+"""Each name after ``time_s`` is four columns."""
+WIDTH = 1 + 4 * (len(SIGNALS) + len(TRUTH))
+
+
+def column(name: str) -> slice:
+    """Columns of ``name`` in a row (``time_s`` is column 0)."""
+    if name == "time_s":
+        return slice(0, 1)
+    index = COLUMNS.index(name) - 1
+    return slice(1 + 4 * index, 5 + 4 * index)
+
+
+class Recorder(Component):
+    inputs = (
+        joints_port("q", "m"),
+        joints_port("v", "m/s"),
+        joints_port("q_ref", "m"),
+        joints_port("u", "V"),
+        pose_port("pose_ref"),
+    )
+    requires = ("clock", "recording_ring")
+
+    def configure_hook(self) -> bool:
+        self._ring = self.resources["recording_ring"]
+        if self._ring.width != WIDTH:
+            self.error_reason = f"recording ring is {self._ring.width} wide, rows are {WIDTH}"
+            return False
+        self._truth = self.resources.get("truth")
+        self._clock = self.resources["clock"]
+        self._row = np.full(WIDTH, np.nan)
+        self._truth_row = np.full(12, np.nan)
+        self._ports = [(self.input(name), column(name)) for name in SIGNALS]
+        self._truth_columns = slice(column("q_true").start, column("current_true").stop)
+        return True
+
+    def update_hook(self) -> None:
+        row = self._row
+        row[0] = self._clock.now_s
+        for port, cols in self._ports:
+            row[cols] = port.read()[1]
+        if self._truth is not None:
+            self._truth(self._truth_row)
+            row[self._truth_columns] = self._truth_row
+        self._ring.offer(row)
+
+    @property
+    def dropped(self) -> int:
+        return self._ring.dropped
