@@ -21,6 +21,7 @@ policy, stops every component at once and ends the run with
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -45,6 +46,10 @@ __all__ = [
     "RunError",
     "RunResult",
 ]
+
+
+GIL_SWITCH_INTERVAL_S = 1e-4
+"""How long another Python thread may keep the GIL while the real-time loop waits for it."""
 
 
 class Plant(Protocol):
@@ -323,14 +328,25 @@ class RealtimeExecutor(Executor):
             )
         self._prepare(n)
         outcome: dict[str, Any] = {}
+        # Other Python threads (recorder, bridges) hold the GIL for up to the
+        # switch interval (5 ms by default) before the loop can take it back.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         thread = threading.Thread(
             target=self._loop, args=(n, outcome), name="rehabpm-rt", daemon=True
         )
         thread.start()
-        while thread.is_alive():
-            thread.join(progress_interval_s)
-            if progress is not None:
-                progress(self.statistics, self.clock.now_s)
+        try:
+            while thread.is_alive():
+                thread.join(progress_interval_s)
+                if progress is not None:
+                    progress(self.statistics, self.clock.now_s)
+        finally:
+            sys.setswitchinterval(switch_interval)
+        outcome.setdefault("setup", {})["gil_switch_interval"] = {
+            "taken": True,
+            "detail": f"sys.setswitchinterval({GIL_SWITCH_INTERVAL_S}) during the run",
+        }
         if "error" in outcome:
             raise outcome["error"]
         return self._result(outcome["status"], outcome["wall_s"], {
