@@ -25,8 +25,8 @@ PAPER_PID = REPO / "deployments" / "paper_pid.toml"
 runner = CliRunner()
 # Shorter than the experiment's movements, as slow: the twin tracks them as well.
 SHORT = {
-    "movement_1": {"cycles": 1, "ramp_s": 1.0, "frequency_hz": 0.5},
-    "movement_2": {"line_1_s": 1.5, "line_2_s": 1.0, "cycles": 2, "period_s": 2.0, "ramp_s": 1.0},
+    "movement_1": {"cycles": 1, "ramp_s": 1.0, "frequency_hz": 0.4},
+    "movement_2": {"line_1_s": 2.0, "line_2_s": 1.2, "cycles": 2, "period_s": 2.5, "ramp_s": 1.0},
 }
 
 
@@ -61,7 +61,7 @@ def test_the_recording_is_a_ros2_bag_with_the_papers_topics(experiment):
         "/pose_measured": "geometry_msgs/msg/PoseStamped",
     }
     n = metrics["samples"]
-    assert n == 4000  # 1 cycle of 2 s plus two 1 s ramps at 1 kHz
+    assert n == 4500  # 1 cycle of 2.5 s plus two 1 s ramps at 1 kHz
     assert set(counts.values()) == {n}
     assert list(first.name) == ["q13", "q23", "q33", "q42"]
     assert first.header.stamp.sec == 0 and first.header.stamp.nanosec == 1_000_000  # executor clock

@@ -38,11 +38,11 @@ def lockstep_run(tmp_path_factory):
 def test_the_deployment_wires_fig_7_in_data_flow_order():
     graph = load_deployment(PAPER_PID).build()
     assert [c.name for c in graph.order] == [
-        "reference", "ik", "encoders", "velocity", "pid", "actuators"
+        "reference", "ik", "encoders", "velocity", "safety", "pid", "actuators"
     ]  # fmt: skip
     assert {type(c).__name__ for c in graph.order} == {
         "CartesianReference", "InverseKinematics", "EncoderCard", "VelocityEstimation",
-        "PassivityPID", "ActuatorCard",
+        "SafetyMonitor", "PassivityPID", "ActuatorCard",
     }  # fmt: skip
 
 
@@ -113,14 +113,15 @@ def test_inspect_lists_ports_units_and_order():
     result = runner.invoke(app, ["inspect", str(PAPER_PID)])
     assert result.exit_code == 0, result.output
     assert (
-        "execution order: reference -> ik -> encoders -> velocity -> pid -> actuators"
+        "execution order: reference -> ik -> encoders -> velocity -> safety -> pid -> actuators"
         in result.output
     )
     assert "m/s" in result.output and "m,m,rad,rad" in result.output
     dot = runner.invoke(app, ["inspect", str(PAPER_PID), "--dot"])
     assert dot.exit_code == 0
     assert dot.output.startswith('digraph "paper_pid"')
-    assert "pid:u -> actuators:u" in dot.output and dot.output.count("->") == 6
+    assert "pid:u -> actuators:u" in dot.output and dot.output.count("->") == 12
+    assert "pid:u -> safety:u" in dot.output and "style=dashed" in dot.output  # the delay
 
 
 def test_run_and_inspect_report_a_broken_deployment(tmp_path):

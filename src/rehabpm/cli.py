@@ -647,7 +647,7 @@ def inspect(
         kind = f"buffer[{spec.size}]" if spec.kind == "buffer" else "latest"
         table.add_row(spec.source, spec.target, kind + (" delayed" if spec.delayed else ""))
     _stdout.print(table)
-    _stdout.print("execution order: " + " -> ".join(c.name for c in graph.order))
+    _stdout.print("execution order: " + " -> ".join(c.name for c in graph.order), soft_wrap=True)
 
 
 def _dot(deployment, graph) -> str:
@@ -801,6 +801,51 @@ def recover(
         folder = run_dir / "recording" if (run_dir / "recording").is_dir() else run_dir
         report_ = recover_bag(folder)
     _stdout.print(f"recovered {folder}: {json.dumps(report_, default=str)}")
+
+
+@app.command()
+def faults(
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Output folder.")] = Path(
+        "runs/faults"
+    ),
+    fast: Annotated[bool, typer.Option("--fast", help="Only the quick cases.")] = False,
+    case: Annotated[
+        list[str] | None, typer.Option("--case", help="Run only this case (repeatable).")
+    ] = None,
+) -> None:
+    """The fault-injection campaign on the twin: DIR/faults.json and a table."""
+    from rehabpm.experiments.faults import run_campaign
+
+    with _errors_to_exit():
+        results = run_campaign(
+            out, only_fast=fast, ids=case, progress=lambda name: _stderr.print(f"case {name} ...")
+        )
+    table = _table(
+        "fault-injection campaign",
+        "case",
+        "reaction",
+        "detected after",
+        "overshoot",
+        "brakes",
+        "DAC",
+        "passed",
+    )
+    for r in results:
+        detected = "-" if r["detected_after_s"] is None else f"{r['detected_after_s'] * 1e3:.1f} ms"
+        table.add_row(
+            r["id"],
+            r["reaction"],
+            detected,
+            f"{r['max_overshoot_m'] * 1e3:.2f} mm",
+            "on" if r["final_brakes_engaged"] else "off",
+            f"{max(abs(v) for v in r['final_dac_volts']):.3f} V",
+            "yes" if r["passed"] else "NO",
+        )
+    _stdout.print(table)
+    passed = sum(r["passed"] for r in results)
+    _stdout.print(f"{passed} of {len(results)} cases passed; wrote {out / 'faults.json'}")
+    if passed != len(results):
+        raise typer.Exit(EXIT_NOT_CONVERGED)
 
 
 if __name__ == "__main__":

@@ -322,6 +322,8 @@ def check_trajectory(
     sample_period_s: float = 0.01,
     min_det_ratio: float = 0.5,
     max_condition: float = 300.0,
+    max_joint_speed_m_s: float = 0.1,
+    max_joint_acceleration_m_s2: float = 1.0,
 ) -> TrajectoryCheck:
     """Refuse a trajectory that leaves the limits or comes close to a singularity.
 
@@ -330,7 +332,8 @@ def check_trajectory(
     through the IK), keep the sign of ``det J`` of the home pose (so it stays in
     the home working mode), keep ``|det J| >= min_det_ratio |det J(home)|`` and
     keep the condition number of ``J`` at most ``max_condition`` (the paper's
-    geometry has about 105 at home).
+    geometry has about 105 at home), and keep every joint's speed and
+    acceleration (finite differences of the samples) within the limits.
 
     Raises:
         TrajectoryError: naming the first offending time, pose and reason.
@@ -363,6 +366,18 @@ def check_trajectory(
                 f"trajectory comes too close to a singularity at t = {times[k]:.3f} s, pose "
                 f"{np.round(poses[k], 5).tolist()}: det J / det J(home) = {ratio[k]:.3f} "
                 f"(limit {min_det_ratio}), cond J = {cond[k]:.1f} (limit {max_condition})"
+            )
+    dt = np.diff(times)
+    speed = np.diff(result.q, axis=0) / dt[:, None]
+    accel = np.diff(speed, axis=0) / dt[1:, None]
+    for name, values, limit in (("speed", speed, max_joint_speed_m_s),
+                                ("acceleration", accel, max_joint_acceleration_m_s2)):  # fmt: skip
+        bad = np.flatnonzero(np.max(np.abs(values), axis=1) > limit)
+        if bad.size:
+            k = int(bad[0])
+            raise TrajectoryError(
+                f"trajectory too fast at t = {times[k]:.3f} s: joint {name} "
+                f"{np.max(np.abs(values[k])):.3f} exceeds {limit} (m/s or m/s^2)"
             )
     margin = float(np.min(np.minimum(result.q - geometry.q_min_m, geometry.q_max_m - result.q)))
     return TrajectoryCheck(len(times), float(ratio.min()), float(cond.max()), margin)

@@ -76,6 +76,8 @@ class RecordingWriter:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
+        self.error_text: str | None = None
+        """Set (once) if writing failed; the loop's recorder then stops the run."""
         self._bag: Ros2BagWriter | None = None
 
     def start(self) -> None:
@@ -90,9 +92,8 @@ class RecordingWriter:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        if self._error is not None:
-            raise RuntimeError(f"recording failed: {self._error}") from self._error
         return {
+            "error": self.error_text,
             "rows_written": self.rows_written,
             "rows_dropped": self.ring.dropped,
             "forward_failures": self.forward_failures,
@@ -104,11 +105,15 @@ class RecordingWriter:
             while not self._stop.wait(self.poll_s):
                 self._write(self.ring.drain())
             self._write(self.ring.drain())
-        except BaseException as exc:  # reported by stop()
+        except BaseException as exc:  # reported by stop() and error_text
             self._error = exc
+            self.error_text = f"{type(exc).__name__}: {exc}"
         finally:
             if self._bag is not None:
-                self._bag.close()
+                try:
+                    self._bag.close()
+                except OSError as exc:  # e.g. still no space: keep the first error
+                    self.error_text = self.error_text or f"{type(exc).__name__}: {exc}"
 
     def _write(self, rows: np.ndarray) -> None:
         if rows.shape[0] == 0:

@@ -7,7 +7,9 @@ from rehabpm.components.actuators import ActuatorCard
 from rehabpm.components.encoders import EncoderCard
 from rehabpm.components.inverse_kinematics import InverseKinematics
 from rehabpm.components.pid import PassivityPID
+from rehabpm.components.recorder import Recorder
 from rehabpm.components.reference import CartesianReference
+from rehabpm.components.safety import SafetyMonitor
 from rehabpm.components.velocity import VelocityEstimation
 
 REGISTRY = {
@@ -17,8 +19,10 @@ REGISTRY = {
         InverseKinematics,
         EncoderCard,
         VelocityEstimation,
+        SafetyMonitor,
         PassivityPID,
         ActuatorCard,
+        Recorder,
     )
 }
 
@@ -29,5 +33,7 @@ __all__ = [
     "EncoderCard",
     "InverseKinematics",
     "PassivityPID",
+    "Recorder",
+    "SafetyMonitor",
     "VelocityEstimation",
 ]

@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from rehabpm.components._common import Positive4, joints_port
-from rehabpm.rt import Component, Freshness
+from rehabpm.rt import Component, Freshness, PortSpec
 
 
 class ActuatorCardProperties(BaseModel):
@@ -28,7 +28,17 @@ class ActuatorCardProperties(BaseModel):
 
 
 class ActuatorCard(Component):
-    inputs = (joints_port("u", "V"),)
+    inputs = (
+        joints_port("u", "V"),
+        PortSpec(
+            "enable",
+            (1,),
+            "bool",
+            "",
+            required=False,
+            doc="from the safety monitor; False once: safe outputs for the rest of the run",
+        ),
+    )
     outputs = (joints_port("volts", "V", "volts held by the DAC (after 12-bit quantisation)"),)
     Properties = ActuatorCardProperties
     requires = ("dac", "dio")
@@ -38,12 +48,15 @@ class ActuatorCard(Component):
         self._dio = self.resources["dio"]
         self._u_max = list(self.properties.u_max_v)
         self._in = self.input("u")
+        self._enable = self.input("enable")
+        self._latched_off = False
         self._out = self.output("volts")
         self._safe()
         return True
 
     def start_hook(self) -> bool:
         self._safe()
+        self._latched_off = False
         self._watchdog = not self._dio.outputs().watchdog
         self._dio.write(watchdog=self._watchdog)
         if not self._dio.read().watchdog_ok:
@@ -56,6 +69,13 @@ class ActuatorCard(Component):
     def update_hook(self) -> None:
         self._watchdog = not self._watchdog
         self._dio.write(watchdog=self._watchdog)
+        if not self._latched_off:
+            fresh, enable = self._enable.read()
+            if fresh is not Freshness.NO_DATA and not enable[0]:
+                self._latched_off = True  # a safety stop: never re-enabled in this run
+                self._safe()
+        if self._latched_off:
+            return
         fresh, u = self._in.read()
         if fresh is Freshness.NO_DATA:
             return

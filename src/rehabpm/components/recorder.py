@@ -50,6 +50,7 @@ class Recorder(Component):
             self.error_reason = f"recording ring is {self._ring.width} wide, rows are {WIDTH}"
             return False
         self._truth = self.resources.get("truth")
+        self._health = self.resources.get("recording_health")
         self._clock = self.resources["clock"]
         self._row = np.full(WIDTH, np.nan)
         self._truth_row = np.full(12, np.nan)
@@ -58,6 +59,11 @@ class Recorder(Component):
         return True
 
     def update_hook(self) -> None:
+        if self._health is not None:
+            failure = self._health()
+            if failure is not None:
+                # The run's record is lost from here on: stop the run (fault handling).
+                raise RuntimeError(f"recording failed: {failure}")
         row = self._row
         row[0] = self._clock.now_s
         for port, cols in self._ports:

@@ -34,6 +34,7 @@ from rehabpm.rt import (
     Deployment,
     DeploymentError,
     LockstepExecutor,
+    OverrunPolicy,
     RealtimeExecutor,
     RunResult,
 )
@@ -95,6 +96,7 @@ class Run:
     deployment: Deployment
     result: RunResult
     summary: dict
+    graph: Any = None
 
 
 def run_deployment(
@@ -108,6 +110,10 @@ def run_deployment(
     activity: Mapping[str, Any] | None = None,
     properties: Mapping[str, Mapping[str, Any]] | None = None,
     record: bool | None = None,
+    twin=None,
+    homing=None,
+    plant_hook: Callable[[Any, float], None] | None = None,
+    context: dict | None = None,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
@@ -123,25 +129,38 @@ def run_deployment(
     for name, values in (properties or {}).items():
         deployment = deployment.with_properties(name, values)
     robot = robot_of(deployment)
-    twin = Twin(robot, seed=seed)
+    twin = Twin(robot, seed=seed) if twin is None else twin
     activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
     record = out_dir is not None if record is None else record
     recording = (
         _Recording(deployment, twin, robot, duration_s, activity_spec.period_s) if record else None
     )
     graph = deployment.build(*(recording.extras() if recording else ((), ())))
+    if context is not None:
+        context["graph"] = graph
     tracking = deployment.extra.get("tracking", {})
     trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
-    resources = {"robot": robot, "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio}
+    from rehabpm.components.safety import Homing, SafetyLog
+
+    if homing is None:
+        # The twin starts at rest at the park (home) pose: the operator confirms it.
+        homing = Homing()
+        homing.confirm_park_pose()
+    safety_log = SafetyLog()
+    resources = {
+        "robot": robot, "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio,
+        "current_sense": twin.current_sense, "homing": homing, "safety_log": safety_log,
+    }  # fmt: skip
     if recording is not None:
         resources.update(recording.resources())
     activity = activity_spec
     use_realtime = activity.executor == "realtime" if realtime is None else realtime
-    common = {"period_s": activity.period_s, "plant": twin, "resources": resources, "trace": trace}
+    plant = twin if plant_hook is None else _HookedPlant(twin, plant_hook)
+    common = {"period_s": activity.period_s, "plant": plant, "resources": resources, "trace": trace}
     if use_realtime:
         executor = RealtimeExecutor(
             graph, **common, priority=activity.priority, cpu=activity.cpu,
-            lock_memory=activity.lock_memory, overrun_policy=deployment.overrun_policy,
+            lock_memory=activity.lock_memory, overrun_policy=OverrunPolicy(activity.overrun_policy),
             fault_after=activity.fault_after, spin_s=activity.spin_s,
         )  # fmt: skip
     else:
@@ -153,16 +172,24 @@ def run_deployment(
     finally:
         recorded = recording.stop() if recording is not None else None
     summary = summarise(deployment, result, tracking, twin)
+    summary["fault_time_s"] = result.simulated_s if result.status == "fault" else None
+    summary["safety"] = {
+        "homing": homing.method,
+        "events": safety_log.to_dict(),
+        "final_mode": _final_mode(graph),
+    }
     if recorded is not None:
         summary["recording"] = recorded
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "safety_events.json").write_text(json.dumps(
+            [e.to_dict(with_data=True) for e in safety_log.events], indent=1) + "\n")  # fmt: skip
         np.savez_compressed(out / "trace.npz", time_s=result.trace_time_s, **{
             name.replace(".", "__"): values for name, values in result.trace.items()
         })  # fmt: skip
-    return Run(deployment, result, summary)
+    return Run(deployment, result, summary, graph)
 
 
 def summarise(deployment: Deployment, result: RunResult, tracking: dict, twin) -> dict:
@@ -238,7 +265,11 @@ class _Recording:
         return [self.component], self.connections
 
     def resources(self) -> dict:
-        return {"recording_ring": self.ring, "truth": self.twin.actuated_truth}
+        return {
+            "recording_ring": self.ring,
+            "truth": self.twin.actuated_truth,
+            "recording_health": lambda: None if self.writer is None else self.writer.error_text,
+        }
 
     def start(self, directory: Path | None) -> None:
         from rehabpm.bridges.recording import RecordingWriter
@@ -254,3 +285,26 @@ class _Recording:
         report = self.writer.stop()
         report["rows_offered"] = self.ring.offered
         return report
+
+
+class _HookedPlant:
+    """The twin, with a function called before each period (fault injection)."""
+
+    def __init__(self, twin, hook) -> None:
+        self.twin = twin
+        self.hook = hook
+        self.time_s = 0.0
+
+    def advance(self, duration_s: float) -> None:
+        self.hook(self.twin, self.time_s)
+        self.twin.advance(duration_s)
+        self.time_s += duration_s
+
+
+def _final_mode(graph) -> str | None:
+    from rehabpm.components.safety import SafetyMode, SafetyMonitor
+
+    for component in graph.order:
+        if isinstance(component, SafetyMonitor) and hasattr(component, "mode"):
+            return SafetyMode(component.mode).name
+    return None

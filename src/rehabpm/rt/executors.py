@@ -163,7 +163,10 @@ class Executor:
             if not ok:
                 for other in reversed(started):
                     other.stop()
-                raise RunError(f"{component.name} refused to start (state {component.state.value})")
+                why = f": {component.error_reason}" if component.error_reason else ""
+                raise RunError(
+                    f"{component.name} refused to start (state {component.state.value}){why}"
+                )
             started.append(component)
 
     def _port(self, name: str):

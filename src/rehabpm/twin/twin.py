@@ -361,6 +361,9 @@ class SimulatedDac:
         board.volts[:] = board.volts_list
 
     def read_back(self) -> np.ndarray:
+        stuck = self._twin.faults.dac_stuck_volts
+        if stuck is not None:
+            return np.full(N_AXES, stuck)
         return self._twin._board.volts.copy()
 
     def codes(self) -> np.ndarray:
@@ -450,6 +453,74 @@ class _LoopConstants:
         )
 
 
+class SimulatedCurrentSense:
+    """The bridges' current-sense outputs (DRV8701 SO), as an analog input card reads them, A."""
+
+    def __init__(self, twin: Twin) -> None:
+        self._twin = twin
+
+    def read(self) -> np.ndarray:
+        return np.array(self._twin._current)
+
+
+class TwinFaults:
+    """Fault injection (the outside world and broken hardware, not the controller).
+
+    Every fault stays until cleared; ``Twin.reset`` clears them all.
+    """
+
+    def __init__(self, twin: Twin) -> None:
+        self._twin = twin
+        self.clear()
+
+    def clear(self) -> None:
+        self.frozen_counts: list[int | None] = [None] * N_AXES
+        self.encoder_dead = False
+        self.runaway_volts: list[float | None] | None = None
+        self.powered = True
+        self.dac_stuck_volts: float | None = None
+
+    def freeze_encoder(self, axis: int) -> None:
+        """Channel ``axis`` keeps reporting its present count (a cut encoder cable)."""
+        self.frozen_counts[axis] = int(self._twin._read_counts()[axis])
+
+    def encoder_jump(self, axis: int, counts: int) -> None:
+        """Channel ``axis`` jumps by ``counts`` (electrical noise on A/B)."""
+        self._twin._board.count_offset[axis] += int(counts)
+
+    def kill_encoder_card(self) -> None:
+        """Every read of the counter card fails."""
+        self.encoder_dead = True
+
+    def motor_runaway(self, axis: int, volts: float) -> None:
+        """While enabled, axis ``axis``'s bridge applies ``volts`` whatever the command.
+
+        (A failed input stage of the amplifier; removing the enable still stops it.)
+        """
+        runaway = [None] * N_AXES if self.runaway_volts is None else list(self.runaway_volts)
+        runaway[axis] = float(volts)
+        self.runaway_volts = runaway
+
+    def stick_dac(self, volts: float) -> None:
+        """The analog card reads back ``volts`` on every channel (a failed output stage)."""
+        self.dac_stuck_volts = float(volts)
+
+    def power_loss(self) -> None:
+        """Mains off: drives and brake coils unpowered (brakes engage), counters lost."""
+        self.powered = False
+        board = self._twin._board
+        board.relay_ok = False
+
+    def power_restore(self) -> None:
+        """Mains back: the cards restart with counters at 0 where the robot now is."""
+        self.powered = True
+        twin = self._twin
+        q = twin._q_list()
+        twin._q0_list = list(q)
+        twin._board.count_offset = [0] * N_AXES
+        self.frozen_counts = [None] * N_AXES
+
+
 class Twin:
     """The robot on this machine: MuJoCo multibody model, drives and simulated cards.
 
@@ -492,7 +563,9 @@ class Twin:
         self._board = _Board(
             _steps(self.options.output_delay_s, self.options.physics_step_s, "output_delay_s")
         )
+        self.faults = TwinFaults(self)
         self.encoder = SimulatedEncoder(self)
+        self.current_sense = SimulatedCurrentSense(self)
         self.dac = SimulatedDac(self)
         self.dio = SimulatedDigitalIO(self)
         self.reset(robot.geometry.home_pose)
@@ -512,6 +585,7 @@ class Twin:
         joints = inverse_full(self.robot.geometry, pose)
         p = self._physics
         p.set_joints(joints)
+        self.faults.clear()
         self._current[:] = [0.0] * N_AXES
         self._board.__init__(self._board.n_delay)
         self.dac.write(np.zeros(N_AXES))
@@ -546,13 +620,29 @@ class Twin:
         for _ in range(n):
             if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
                 board.relay_ok = False
-            enabled = board.relay_ok and board.amplifier_enable
+            enabled = board.relay_ok and board.amplifier_enable and self.faults.powered
+            runaway = self.faults.runaway_volts if enabled else None
             volts = board.volts_list
             if board.n_delay:
                 head = board.delay_head
                 volts, board.delay_line[head] = board.delay_line[head], volts
                 board.delay_head = (head + 1) % board.n_delay
-            if enabled:
+            if runaway is not None:
+                # A failed bridge drives its motor whatever the command (and the enable).
+                for k in range(N_AXES):
+                    u = (
+                        runaway[k]
+                        if runaway[k] is not None
+                        else (bridge_voltage_one(volts[k], c.amplifier) if enabled else None)
+                    )
+                    if u is None:
+                        current[k] = 0.0
+                    else:
+                        w = qvel[c.dofs[k]] * c.motor_rad_per_m[k]
+                        current[k] = electrical.step_one(current[k], u, w, c.current_limit_a)
+                    ctrl[c.actuators[k]] = current[k] * c.force_per_amp[k]
+                drive_off = False
+            elif enabled:
                 for k in range(N_AXES):
                     u = bridge_voltage_one(volts[k], c.amplifier)
                     w = qvel[c.dofs[k]] * c.motor_rad_per_m[k]
@@ -567,7 +657,7 @@ class Twin:
                     ctrl[c.actuators[k]] = 0.0
                 drive_off = True
             mujoco.mj_step(p.model, d)
-            self._update_brakes(board.relay_ok and board.brake_release)
+            self._update_brakes(board.relay_ok and board.brake_release and self.faults.powered)
         self._latch_index(q_before, self._q_list())
 
     def _steps_of(self, duration_s: float) -> int:
@@ -643,10 +733,16 @@ class Twin:
         return math.floor((q_m - self._q0_list[axis]) * self._counts_per_m_list[axis] + 0.5)
 
     def _read_counts(self) -> np.ndarray:
+        faults = self.faults
+        if faults.encoder_dead:
+            raise CardError("encoder card: no response (injected fault)")
         qpos = self._physics.data.qpos
         slots = self._loop.qpos
         offset = self._board.count_offset
         counts = [self._raw_count(k, qpos[slots[k]]) + offset[k] for k in range(N_AXES)]
+        for k, frozen in enumerate(faults.frozen_counts):
+            if frozen is not None:
+                counts[k] = frozen
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
             counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]

@@ -1,0 +1,579 @@
+"""``SafetyMonitor``: the software half of the safety layer (docs/safety.md).
+
+It sits in the loop between the inverse kinematics and the PID::
+
+    ik.q_ref -> SafetyMonitor.q_ref -> q_ref_safe -> pid.q_ref
+    SafetyMonitor.enable -> actuators.enable     (False: 0 V, brakes on, drives off, latched)
+    pid.u -(delayed)-> SafetyMonitor.u           (the last command, for plausibility checks)
+
+Every cycle it checks the inputs and the hardware signals it can read (the
+emergency-stop input, the motor currents) and reacts with a stop category
+of IEC 60204-1:
+
+- ``PROTECTIVE`` (category 2): hold the last safe reference with power on;
+  standstill is monitored (motion while holding escalates to category 1).
+- ``CONTROLLED`` (category 1): hold where the joints are, let the PID brake
+  for ``stop_time_s`` (or until standstill), then drives off and brakes on.
+- ``IMMEDIATE`` (category 0): drives off and brakes on at once (the
+  measurement itself cannot be trusted, so a controlled stop cannot either).
+
+Stops are latched: nothing restarts motion during the run. A fault during
+a stop escalates it (never the other way): every stop ends with brakes on,
+except a protective stop that stays clean. Each fault is an event with a
+monotonic timestamp, a code, the reaction and the last second of loop data
+(a flight recorder), kept in the ``safety_log`` resource.
+
+At ``configure`` it runs the start-up self-test (counters answer, emergency
+stop released, DAC at 0 V, limits within the mechanism); at ``start`` it
+refuses to run unless the robot is homed. Either refusal leaves every
+drive disabled.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Annotated
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from rehabpm.components._common import NonNegative, Positive, Positive4, joints_port, pose_port
+from rehabpm.rt import Component, Freshness, PortSpec
+
+__all__ = [
+    "FaultCode",
+    "Homing",
+    "Reaction",
+    "SafetyEvent",
+    "SafetyLog",
+    "SafetyMode",
+    "SafetyMonitor",
+]
+
+
+class SafetyMode(IntEnum):
+    RUN = 0
+    PROTECTIVE_STOP = 1
+    STOPPING = 2
+    STOPPED = 3
+
+
+class Reaction(IntEnum):
+    """Stop categories (IEC 60204-1), in order of severity."""
+
+    NONE = 0
+    PROTECTIVE = 2  # category 2: hold with power on
+    CONTROLLED = 3  # category 1: controlled stop, then power off and brakes
+    IMMEDIATE = 4  # category 0: power off and brakes at once
+
+    @property
+    def category(self) -> int:
+        return {Reaction.PROTECTIVE: 2, Reaction.CONTROLLED: 1, Reaction.IMMEDIATE: 0}.get(self, -1)
+
+
+class FaultCode(IntEnum):
+    EMERGENCY_STOP = 1
+    SENSOR_NOT_FINITE = 2
+    REFERENCE_NOT_FINITE = 3
+    ENCODER_JUMP = 4
+    ENCODER_FROZEN = 5
+    MOTOR_RUNAWAY = 6
+    STROKE_LIMIT = 7
+    REFERENCE_STROKE_LIMIT = 8
+    VELOCITY_LIMIT = 9
+    REFERENCE_VELOCITY_LIMIT = 10
+    REFERENCE_ACCELERATION_LIMIT = 11
+    WORKSPACE_LIMIT = 12
+    FOLLOWING_ERROR = 13
+    OVERLOAD = 14
+    SATURATION = 15
+    STANDSTILL_VIOLATED = 16
+    ENCODER_CARD = 17
+    COMPONENT_FAULT = 18
+    DRIVE_POWER_LOST = 19
+
+
+REACTIONS = {
+    FaultCode.EMERGENCY_STOP: Reaction.CONTROLLED,
+    FaultCode.SENSOR_NOT_FINITE: Reaction.IMMEDIATE,
+    FaultCode.REFERENCE_NOT_FINITE: Reaction.PROTECTIVE,
+    FaultCode.ENCODER_JUMP: Reaction.IMMEDIATE,
+    FaultCode.ENCODER_FROZEN: Reaction.IMMEDIATE,
+    FaultCode.MOTOR_RUNAWAY: Reaction.IMMEDIATE,
+    FaultCode.STROKE_LIMIT: Reaction.CONTROLLED,
+    FaultCode.REFERENCE_STROKE_LIMIT: Reaction.PROTECTIVE,
+    FaultCode.VELOCITY_LIMIT: Reaction.IMMEDIATE,
+    FaultCode.REFERENCE_VELOCITY_LIMIT: Reaction.PROTECTIVE,
+    FaultCode.REFERENCE_ACCELERATION_LIMIT: Reaction.PROTECTIVE,
+    FaultCode.WORKSPACE_LIMIT: Reaction.PROTECTIVE,
+    FaultCode.FOLLOWING_ERROR: Reaction.CONTROLLED,
+    FaultCode.OVERLOAD: Reaction.CONTROLLED,
+    FaultCode.SATURATION: Reaction.CONTROLLED,
+    FaultCode.STANDSTILL_VIOLATED: Reaction.CONTROLLED,
+    FaultCode.ENCODER_CARD: Reaction.IMMEDIATE,
+    FaultCode.COMPONENT_FAULT: Reaction.IMMEDIATE,
+    FaultCode.DRIVE_POWER_LOST: Reaction.IMMEDIATE,
+}
+
+LOSES_HOMING = {
+    FaultCode.ENCODER_JUMP,
+    FaultCode.ENCODER_FROZEN,
+    FaultCode.ENCODER_CARD,
+    FaultCode.DRIVE_POWER_LOST,
+}
+"""After these the joint offsets cannot be trusted: homing is required again."""
+"""The reaction to each fault (docs/safety.md says why)."""
+
+
+@dataclass
+class Homing:
+    """Whether the joint offsets are known. Incremental encoders lose them at power-off."""
+
+    homed: bool = False
+    method: str = ""
+
+    def confirm_park_pose(self) -> None:
+        """The operator confirms the robot rests at its park (home) pose."""
+        self.homed = True
+        self.method = "operator-confirmed park pose"
+
+    def invalidate(self, reason: str) -> None:
+        self.homed = False
+        self.method = f"lost: {reason}"
+
+
+@dataclass
+class SafetyEvent:
+    monotonic_ns: int
+    time_s: float
+    code: FaultCode
+    reaction: Reaction
+    message: str
+    flight_recorder: np.ndarray = field(repr=False)
+    """The last second of loop data before the event: rows of ``FLIGHT_COLUMNS``."""
+
+    def to_dict(self, *, with_data: bool = False) -> dict:
+        out = {
+            "monotonic_ns": self.monotonic_ns,
+            "time_s": self.time_s,
+            "code": self.code.name,
+            "reaction": self.reaction.name,
+            "stop_category": self.reaction.category,
+            "message": self.message,
+            "flight_recorder_rows": int(self.flight_recorder.shape[0]),
+        }
+        if with_data:
+            out["flight_recorder_columns"] = list(FLIGHT_COLUMNS)
+            out["flight_recorder"] = self.flight_recorder.tolist()
+        return out
+
+
+FLIGHT_COLUMNS = (
+    "time_s",
+    *(f"q{i}" for i in range(4)),
+    *(f"v{i}" for i in range(4)),
+    *(f"q_ref{i}" for i in range(4)),
+    *(f"u{i}" for i in range(4)),
+)
+
+
+class SafetyLog:
+    """Events of one run (appended only on a fault: allocation there is acceptable)."""
+
+    def __init__(self) -> None:
+        self.events: list[SafetyEvent] = []
+
+    def to_dict(self) -> list[dict]:
+        return [e.to_dict() for e in self.events]
+
+
+Positive4List = Positive4
+
+
+class SafetyProperties(BaseModel):
+    """Thresholds (docs/safety.md gives each one's reason)."""
+
+    model_config = ConfigDict(extra="forbid")
+    stroke_margin_m: Annotated[float, Field(ge=0.0, le=0.05)] = 0.003
+    velocity_limit_m_s: Positive4 = [0.15, 0.15, 0.15, 0.14]
+    # Above the 0.1 m/s that trajectories are checked against before motion, so a
+    # trajectory accepted then never trips here; a reference from elsewhere may.
+    reference_velocity_limit_m_s: Positive4 = [0.12, 0.12, 0.12, 0.12]
+    reference_acceleration_limit_m_s2: Positive4 = [1.0, 1.0, 1.0, 1.0]
+    following_error_limit_m: Positive = 0.005
+    encoder_jump_limit_m: Positive = 0.002
+    frozen_command_v: Positive = 1.0
+    frozen_time_s: Positive = 0.05
+    runaway_speed_m_s: Positive = 0.02
+    runaway_command_v: Positive = 0.3
+    runaway_time_s: Positive = 0.02
+    overload_force_n: Positive4 = [320.0, 320.0, 320.0, 800.0]
+    overload_time_s: NonNegative = 0.05
+    overload_filter_s: Positive = 0.05
+    saturation_time_s: Positive = 0.5
+    standstill_speed_m_s: Positive = 0.01
+    standstill_time_s: Positive = 0.2
+    stop_time_s: Positive = 0.3
+    workspace_min: Annotated[list[float], Field(min_length=4, max_length=4)] = [
+        -0.10,
+        0.60,
+        -0.25,
+        -0.12,
+    ]
+    workspace_max: Annotated[list[float], Field(min_length=4, max_length=4)] = [
+        0.12,
+        0.85,
+        0.25,
+        0.12,
+    ]
+    u_max_v: Positive4 = [5.0, 5.0, 5.0, 5.0]
+
+
+class SafetyMonitor(Component):
+    inputs = (
+        joints_port("q", "m"),
+        joints_port("v", "m/s"),
+        joints_port("q_ref", "m"),
+        pose_port("pose_ref"),
+        joints_port("u", "V", "the PID's last command (a delayed connection)"),
+    )
+    outputs = (
+        joints_port("q_ref_safe", "m", "the reference the PID follows (held while stopping)"),
+        PortSpec("enable", (1,), "bool", "", doc="False: drives off and brakes on (latched)"),
+        PortSpec("mode", (1,), "int64", "", doc="SafetyMode"),
+    )
+    Properties = SafetyProperties
+    requires = ("clock", "robot", "dio", "encoder", "dac", "homing", "safety_log")
+
+    # -- configure: the start-up self-test ----------------------------------- #
+
+    def configure_hook(self) -> bool:
+        from rehabpm.hardware.cards import CardError
+
+        robot = self.resources["robot"]
+        p = self.properties
+        g = robot.geometry
+        problems = []
+        try:
+            counts = self.resources["encoder"].read()
+            if np.shape(counts) != (4,):
+                problems.append(f"counter card answered {np.shape(counts)} values, expected 4")
+        except (CardError, OSError) as exc:
+            problems.append(f"counter card does not answer: {exc}")
+        if self.resources["dio"].read().emergency_stop:
+            problems.append("emergency stop is pressed")
+        volts = self.resources["dac"].read_back()
+        if not np.all(np.abs(volts) < 1e-9):
+            problems.append(f"analog outputs are not at 0 V: {np.round(volts, 4).tolist()} V")
+        no_load = (
+            robot.drives.motor.speed_constant_rpm_per_v
+            * robot.drives.motor.nominal_voltage_v
+            * 2
+            * math.pi
+            / 60.0
+            / robot.drives.motor_rad_per_m
+        )
+        for k, (limit, top) in enumerate(zip(p.velocity_limit_m_s, no_load, strict=True)):
+            if limit > top:
+                problems.append(
+                    f"velocity_limit_m_s[{k}] = {limit} m/s is above what the drive can do "
+                    f"({top:.3f} m/s at no load): a limit wider than the mechanism"
+                )
+        stroke = np.minimum(g.q_max_m - g.q_min_m, 1.0)
+        if np.any(2 * p.stroke_margin_m >= stroke):
+            problems.append(f"stroke_margin_m = {p.stroke_margin_m} m leaves no stroke")
+        for k in range(4):
+            if not p.workspace_min[k] < p.workspace_max[k]:
+                problems.append(f"workspace_min[{k}] must be below workspace_max[{k}]")
+        if problems:
+            self.error_reason = "start-up self-test failed: " + "; ".join(problems)
+            return False
+        self._clock = self.resources["clock"]
+        self._dio = self.resources["dio"]
+        self._current = self.resources.get("current_sense")
+        self._log: SafetyLog = self.resources["safety_log"]
+        self._homing: Homing = self.resources["homing"]
+        self._q_lo = (g.q_min_m + p.stroke_margin_m).tolist()
+        self._q_hi = (g.q_max_m - p.stroke_margin_m).tolist()
+        self._force_per_amp = (
+            robot.drives.screw_efficiency
+            * robot.drives.motor_rad_per_m
+            * robot.drives.motor.torque_constant_nm_per_a
+        ).tolist()
+        self._ports = [self.input(n) for n in ("q", "v", "q_ref", "pose_ref", "u")]
+        self._out_ref = self.output("q_ref_safe")
+        self._out_enable = self.output("enable")
+        self._out_mode = self.output("mode")
+        n = max(round(1.0 / self._clock.period_s), 1)
+        self._flight = np.zeros((n, len(FLIGHT_COLUMNS)))
+        return True
+
+    def start_hook(self) -> bool:
+        if not self._homing.homed:
+            self.error_reason = (
+                f"not homed ({self._homing.method or 'never homed'}): motion refused"
+            )
+            return False
+        self.mode = SafetyMode.RUN
+        self.reaction = Reaction.NONE
+        self._logged: set[FaultCode] = set()
+        self._force = [0.0] * 4
+        self._force_decay = math.exp(-self._clock.period_s / self.properties.overload_filter_s)
+        self._flight_rows = 0
+        self._q_prev: list[float] | None = None
+        self._ref_prev: list[float] | None = None
+        self._vref_prev: list[float] | None = None
+        self._hold: list[float] | None = None
+        self._stop_started = 0.0
+        self._timers = {
+            "frozen": [0.0] * 4,
+            "runaway": [0.0] * 4,
+            "overload": [0.0] * 4,
+            "saturation": [0.0] * 4,
+            "standstill": 0.0,
+        }
+        self._out_enable.write([True])
+        self._out_mode.write([int(SafetyMode.RUN)])
+        return True
+
+    # -- the cycle ---------------------------------------------------------- #
+
+    def update_hook(self) -> None:
+        fq, q = self._ports[0].read()
+        _, v = self._ports[1].read()
+        fr, q_ref = self._ports[2].read()
+        _, pose_ref = self._ports[3].read()
+        _, u = self._ports[4].read()
+        if fq is Freshness.NO_DATA:
+            return
+        q, v, q_ref, pose_ref, u = (
+            q.tolist(),
+            v.tolist(),
+            q_ref.tolist(),
+            pose_ref.tolist(),
+            u.tolist(),
+        )
+        now = self._clock.now_s
+        T = self._clock.period_s
+        self._record(now, q, v, q_ref, u)
+        p = self.properties
+        # Sensors: nothing else can be judged on a measurement that is not a number.
+        if not all(math.isfinite(x) for x in (*q, *v)):
+            self._fault(FaultCode.SENSOR_NOT_FINITE, f"measured q {q}, v {v}")
+        elif self.mode is not SafetyMode.STOPPED:
+            # Once stopped (drives off, brakes on) the plausibility checks have nothing to judge.
+            self._check_measurements(q, v, u, T, p)
+        ref_ok = fr is not Freshness.NO_DATA and all(math.isfinite(x) for x in (*q_ref, *pose_ref))
+        if not ref_ok and fr is not Freshness.NO_DATA:
+            self._fault(FaultCode.REFERENCE_NOT_FINITE, f"reference q_d {q_ref}, pose {pose_ref}")
+        elif ref_ok:
+            self._check_reference(q_ref, pose_ref, T, p)
+        inputs = self._dio.read()
+        if inputs.emergency_stop:
+            self._fault(FaultCode.EMERGENCY_STOP, "emergency-stop input")
+        if not inputs.watchdog_ok and self.mode is not SafetyMode.STOPPED:
+            self._fault(FaultCode.DRIVE_POWER_LOST, "watchdog relay open: drives unpowered")
+        self._act(q, v, q_ref if ref_ok else None, now, p)
+
+    def _check_measurements(self, q, v, u, T, p) -> None:
+        timers = self._timers
+        for k in range(4):
+            if not self._q_lo[k] <= q[k] <= self._q_hi[k]:
+                self._fault(
+                    FaultCode.STROKE_LIMIT,
+                    f"q[{k}] = {q[k]:.5f} m outside "
+                    f"[{self._q_lo[k]:.4f}, {self._q_hi[k]:.4f}] m (stroke with margin)",
+                )
+            if abs(v[k]) > p.velocity_limit_m_s[k]:
+                self._fault(
+                    FaultCode.VELOCITY_LIMIT,
+                    f"|v[{k}]| = {abs(v[k]):.4f} m/s > {p.velocity_limit_m_s[k]} m/s",
+                )
+            if self._q_prev is not None:
+                dq = q[k] - self._q_prev[k]
+                if abs(dq) > p.encoder_jump_limit_m:
+                    self._fault(
+                        FaultCode.ENCODER_JUMP, f"q[{k}] moved {dq * 1e3:.3f} mm in one cycle"
+                    )
+                # A large command and not one count of motion: the encoder is not seeing the motor.
+                frozen = abs(u[k]) > p.frozen_command_v and dq == 0.0
+                timers["frozen"][k] = timers["frozen"][k] + T if frozen else 0.0
+                if timers["frozen"][k] >= p.frozen_time_s:
+                    self._fault(
+                        FaultCode.ENCODER_FROZEN,
+                        f"q[{k}] unchanged for {timers['frozen'][k]:.3f} s under {u[k]:.2f} V",
+                    )
+            against = (
+                u[k] * v[k] < 0.0
+                and abs(v[k]) > p.runaway_speed_m_s
+                and abs(u[k]) > p.runaway_command_v
+            )
+            timers["runaway"][k] = timers["runaway"][k] + T if against else 0.0
+            if timers["runaway"][k] >= p.runaway_time_s:
+                self._fault(
+                    FaultCode.MOTOR_RUNAWAY,
+                    f"axis {k} moves at {v[k]:.3f} m/s against "
+                    f"{u[k]:.2f} V for {timers['runaway'][k]:.3f} s",
+                )
+            # Leaky: a command chattering at its limit is still saturated.
+            saturated = abs(u[k]) >= 0.999 * p.u_max_v[k]
+            timers["saturation"][k] = (
+                timers["saturation"][k] + T if saturated else max(timers["saturation"][k] - T, 0.0)
+            )
+            if timers["saturation"][k] >= p.saturation_time_s:
+                self._fault(
+                    FaultCode.SATURATION,
+                    f"axis {k} command saturated at {u[k]:.2f} V "
+                    f"for {timers['saturation'][k]:.3f} s",
+                )
+        if self._current is not None:
+            # The force from the motor current, low-passed: the current itself
+            # chatters with the command (one count is 0.4 V at these gains).
+            currents = self._current.read().tolist()
+            keep = self._force_decay
+            for k in range(4):
+                self._force[k] = (
+                    keep * self._force[k] + (1.0 - keep) * currents[k] * self._force_per_amp[k]
+                )
+                force = abs(self._force[k])
+                over = force > p.overload_force_n[k]
+                timers["overload"][k] = timers["overload"][k] + T if over else 0.0
+                if over and timers["overload"][k] >= p.overload_time_s:
+                    self._fault(
+                        FaultCode.OVERLOAD,
+                        f"axis {k} force {force:.0f} N > "
+                        f"{p.overload_force_n[k]:.0f} N (from motor current)",
+                    )
+        if self._out_ref.sequence:
+            ref = self._out_ref.value
+            for k in range(4):
+                error = q[k] - float(ref[k])
+                if abs(error) > p.following_error_limit_m:
+                    self._fault(
+                        FaultCode.FOLLOWING_ERROR,
+                        f"q[{k}] is {error * 1e3:.2f} mm from "
+                        f"its reference (limit {p.following_error_limit_m * 1e3:.1f} mm)",
+                    )
+        self._q_prev = q
+
+    def _check_reference(self, q_ref, pose_ref, T, p) -> None:
+        for k in range(4):
+            if not self._q_lo[k] <= q_ref[k] <= self._q_hi[k]:
+                self._fault(
+                    FaultCode.REFERENCE_STROKE_LIMIT,
+                    f"q_d[{k}] = {q_ref[k]:.5f} m outside the stroke with margin",
+                )
+            if not p.workspace_min[k] <= pose_ref[k] <= p.workspace_max[k]:
+                self._fault(
+                    FaultCode.WORKSPACE_LIMIT,
+                    f"reference pose[{k}] = {pose_ref[k]:.4f} "
+                    f"outside [{p.workspace_min[k]}, {p.workspace_max[k]}]",
+                )
+        if self._ref_prev is not None:
+            vref = [(a - b) / T for a, b in zip(q_ref, self._ref_prev, strict=True)]
+            for k in range(4):
+                if abs(vref[k]) > p.reference_velocity_limit_m_s[k]:
+                    self._fault(
+                        FaultCode.REFERENCE_VELOCITY_LIMIT,
+                        f"reference speed of q[{k}] "
+                        f"{abs(vref[k]):.4f} m/s > {p.reference_velocity_limit_m_s[k]} m/s",
+                    )
+                if self._vref_prev is not None:
+                    aref = (vref[k] - self._vref_prev[k]) / T
+                    if abs(aref) > p.reference_acceleration_limit_m_s2[k]:
+                        self._fault(
+                            FaultCode.REFERENCE_ACCELERATION_LIMIT,
+                            f"reference acceleration "
+                            f"of q[{k}] {abs(aref):.3f} m/s^2 > "
+                            f"{p.reference_acceleration_limit_m_s2[k]} m/s^2",
+                        )
+            self._vref_prev = vref
+        self._ref_prev = q_ref
+
+    # -- reactions ----------------------------------------------------------- #
+
+    def _fault(self, code: FaultCode, message: str) -> None:
+        reaction = REACTIONS[code]
+        if code in self._logged:
+            return  # one event per fault and run: the first occurrence, with its data
+        self._logged.add(code)
+        if self.mode is not SafetyMode.RUN and reaction < Reaction.IMMEDIATE:
+            # A fault during a stop never softens it; during a controlled stop it ends it now.
+            reaction = max(reaction, self.reaction)
+            if self.mode is SafetyMode.STOPPING and code is not FaultCode.EMERGENCY_STOP:
+                reaction = Reaction.IMMEDIATE
+        self._log.events.append(
+            SafetyEvent(
+                time.monotonic_ns(), self._clock.now_s, code, reaction, message, self._flight_copy()
+            )
+        )
+        if reaction > self.reaction:
+            self.reaction = reaction
+        if code in LOSES_HOMING:
+            self._homing.invalidate(code.name)
+
+    def _act(self, q, v, q_ref, now, p) -> None:
+        reaction = self.reaction
+        mode = self.mode
+        if reaction is Reaction.IMMEDIATE:
+            mode = SafetyMode.STOPPED
+        elif reaction is Reaction.CONTROLLED and mode in (
+            SafetyMode.RUN,
+            SafetyMode.PROTECTIVE_STOP,
+        ):
+            mode = SafetyMode.STOPPING
+            self._stop_started = now
+            self._hold = list(q)
+        elif reaction is Reaction.PROTECTIVE and mode is SafetyMode.RUN:
+            mode = SafetyMode.PROTECTIVE_STOP
+            self._hold = list(self._out_ref.value.tolist() if self._out_ref.sequence else q)
+        if mode is SafetyMode.PROTECTIVE_STOP:
+            moving = max(abs(x) for x in v) > p.standstill_speed_m_s
+            self._timers["standstill"] = (
+                self._timers["standstill"] + self._clock.period_s if moving else 0.0
+            )
+            if self._timers["standstill"] >= p.standstill_time_s:
+                self._fault(FaultCode.STANDSTILL_VIOLATED, "motion while holding a protective stop")
+                mode = SafetyMode.STOPPING
+                self._stop_started = now
+                self._hold = list(q)
+        if mode is SafetyMode.STOPPING:
+            still = max(abs(x) for x in v) < p.standstill_speed_m_s
+            if now - self._stop_started >= p.stop_time_s or (
+                still and now - self._stop_started > 0.05
+            ):
+                mode = SafetyMode.STOPPED
+        self.mode = mode
+        if mode is SafetyMode.RUN and q_ref is not None:
+            self._out_ref.write(q_ref)
+        elif mode in (SafetyMode.PROTECTIVE_STOP, SafetyMode.STOPPING) and self._hold is not None:
+            self._out_ref.write(self._hold)
+        if mode is SafetyMode.STOPPED and self._out_enable.value[0]:
+            self._out_enable.write([False])
+        self._out_mode.write([int(mode)])
+
+    # -- flight recorder ---------------------------------------------------- #
+
+    def _record(self, now, q, v, q_ref, u) -> None:
+        n = self._flight.shape[0]
+        row = self._flight[self._flight_rows % n]
+        row[0] = now
+        row[1:5] = q
+        row[5:9] = v
+        row[9:13] = q_ref
+        row[13:17] = u
+        self._flight_rows += 1
+
+    def _flight_copy(self) -> np.ndarray:
+        n = self._flight.shape[0]
+        k = self._flight_rows
+        if k < n:
+            return self._flight[:k].copy()
+        start = k % n
+        return np.concatenate([self._flight[start:], self._flight[:start]])
+
+    def exception_hook(self) -> None:
+        self._out_enable.write([False])
