@@ -36,6 +36,7 @@ __all__ = ["CASES", "Case", "run_campaign", "run_case"]
 
 PAPER_PID = REPO / "deployments" / "paper_pid.toml"
 INJECT_AT_S = 4.0
+DISK_FULL_AT_S = 2.0
 COUNT_M = 1.0 / 50000.0  # one x1 count on limbs 1-3
 
 
@@ -382,14 +383,15 @@ def _overruns(in_a_row: bool) -> Callable[[Path], Outcome]:
 
         def hook(twin, t, ctx):
             if ctx.get("slow") and (in_a_row or not ctx.get("done")):
-                time.sleep(0.003)
+                # One late cycle: 1.5 ms misses one deadline; every cycle: 3 ms each.
+                time.sleep(0.003 if in_a_row else 0.0015)
                 ctx["done"] = True
 
         result, probe, twin = _run(
             duration_s=1.0,
             injections=[(0.5, slow)],
             realtime=True,
-            activity={"overrun_policy": "fault", "fault_after": 5, "priority": None, "cpu": None},
+            activity={"overrun_policy": "fault", "fault_after": 5, "priority": 80, "cpu": None},
             cycle_hook=hook,
         )
         s = result.summary
@@ -633,12 +635,16 @@ def _disk_full(_: Path) -> Outcome:
         patched = fail_writes(probe_ctx)
         mcap.Ros2BagWriter.write = lambda self, t, s, m: patched(self, t, s, m, _original=original)
         try:
-            probe = _Probe([(INJECT_AT_S, lambda t, c: probe_ctx.__setitem__("disk_full", True))])
+            # The writer thread trails a lockstep run; a long run after the
+            # injection leaves it time to meet the full disk while the loop runs.
+            probe = _Probe(
+                [(DISK_FULL_AT_S, lambda t, c: probe_ctx.__setitem__("disk_full", True))]
+            )
             from rehabpm.twin import Twin
 
             twin = Twin(robot_of(load_deployment(PAPER_PID)))
             result = run_deployment(
-                PAPER_PID, duration_s=6.0, out_dir=Path(tmp) / "run", twin=twin, plant_hook=probe
+                PAPER_PID, duration_s=16.0, out_dir=Path(tmp) / "run", twin=twin, plant_hook=probe
             )
         finally:
             mcap.Ros2BagWriter.write = original
@@ -647,12 +653,12 @@ def _disk_full(_: Path) -> Outcome:
     passed = s["status"] == "fault" and "recording" in (s["fault"] or "") and brakes
     detected = None
     if s.get("fault_time_s") is not None:
-        detected = s["fault_time_s"] - INJECT_AT_S
+        detected = s["fault_time_s"] - DISK_FULL_AT_S
     return Outcome(
-        INJECT_AT_S,
+        DISK_FULL_AT_S,
         detected,
         "FAULT_STOP" if s["status"] == "fault" else "NONE",
-        _overshoot(probe, INJECT_AT_S),
+        _overshoot(probe, DISK_FULL_AT_S),
         brakes,
         dac,
         bool(passed),
