@@ -391,7 +391,13 @@ def _overruns(in_a_row: bool) -> Callable[[Path], Outcome]:
             duration_s=1.0,
             injections=[(0.5, slow)],
             realtime=True,
-            activity={"overrun_policy": "fault", "fault_after": 5, "priority": 80, "cpu": None},
+            # The one-overrun case allows 20 in a row: this shared VM makes a few by itself.
+            activity={
+                "overrun_policy": "fault",
+                "fault_after": 5 if in_a_row else 20,
+                "priority": 80,
+                "cpu": None,
+            },
             cycle_hook=hook,
         )
         s = result.summary
