@@ -59,7 +59,9 @@ def test_the_recording_is_a_ros2_bag_with_the_papers_topics(experiment):
         "/twin/joint_states": "sensor_msgs/msg/JointState",
         "/pose_reference": "geometry_msgs/msg/PoseStamped",
         "/pose_measured": "geometry_msgs/msg/PoseStamped",
+        "/safety/events": "std_msgs/msg/String",
     }
+    assert counts.pop("/safety/events") == 0  # a clean movement
     n = metrics["samples"]
     assert n == 4500  # 1 cycle of 2.5 s plus two 1 s ramps at 1 kHz
     assert set(counts.values()) == {n}
@@ -137,7 +139,7 @@ def test_every_run_with_out_records(tmp_path):
     topics = {}
     for topic, _, _ in read_bag(tmp_path / "recording"):
         topics[topic] = topics.get(topic, 0) + 1
-    assert topics["/joint_command"] == 1500 and len(topics) == 6
+    assert topics["/joint_command"] == 1500 and len(topics) == 6  # no safety event
 
 
 def test_a_killed_run_loses_at_most_the_last_second(tmp_path):

@@ -94,3 +94,11 @@ def test_an_event_carries_the_last_second_of_loop_data(tmp_path):
     np.testing.assert_allclose(np.diff(data[:, 0]), 1e-3, atol=1e-9)
     assert events[0]["monotonic_ns"] > 0
     assert run.summary["twin_final"]["brakes_engaged"] == [True] * 4
+    # ... and in the run's recording, in time order.
+    from rehabpm.bridges.mcap import read_bag
+
+    recorded = [(s, m) for t, s, m in read_bag(tmp_path / "recording") if t == "/safety/events"]
+    assert len(recorded) == len(events) >= 1
+    first = json.loads(recorded[0][1].data)
+    assert first["code"] == "EMERGENCY_STOP" and len(first["flight_recorder"]) == 1000
+    assert recorded[0][0] == round(events[0]["time_s"] * 1e9)

@@ -13,6 +13,10 @@ drains it every ``poll_s`` on a background thread and writes ROS 2 messages
 | ``/twin/joint_states`` | sensor_msgs/msg/JointState | the twin's truth; effort: current (A) |
 | ``/pose_reference`` | geometry_msgs/msg/PoseStamped | the reference pose |
 | ``/pose_measured`` | geometry_msgs/msg/PoseStamped | ``forward`` of the measured joints |
+| ``/safety/events`` | std_msgs/msg/String | each safety event as JSON, with its flight recorder |
+
+A safety event is written just before the row of the cycle it happened in,
+so the bag stays in time order.
 
 Poses are in frame ``base`` (the fixed frame ``{f}``); the orientation is the
 quaternion of ``R_f_m = Ry(pitch) Rz(yaw)``. ``forward`` runs here, off the
@@ -21,13 +25,14 @@ loop, batched over each drained block with the reference poses as guesses.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped
+from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped, typestore
 from rehabpm.components.recorder import WIDTH, column
 from rehabpm.kinematics import forward
 
@@ -42,6 +47,7 @@ TOPICS = {
     "/twin/joint_states": "sensor_msgs/msg/JointState",
     "/pose_reference": "geometry_msgs/msg/PoseStamped",
     "/pose_measured": "geometry_msgs/msg/PoseStamped",
+    "/safety/events": "std_msgs/msg/String",
 }
 
 
@@ -63,6 +69,7 @@ class RecordingWriter:
         *,
         poll_s: float = 0.02,
         segment_duration_s: float = 1.0,
+        events=None,
     ) -> None:
         if ring.width != WIDTH:
             raise ValueError(f"recording: the ring is {ring.width} wide, rows are {WIDTH}")
@@ -72,6 +79,9 @@ class RecordingWriter:
         self.poll_s = poll_s
         self.segment_duration_s = segment_duration_s
         self.rows_written = 0
+        self.events = events
+        """Anything with a growing ``events`` list of safety events (``SafetyLog``), or None."""
+        self.events_written = 0
         self.forward_failures = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -95,6 +105,7 @@ class RecordingWriter:
         return {
             "error": self.error_text,
             "rows_written": self.rows_written,
+            "safety_events_written": self.events_written,
             "rows_dropped": self.ring.dropped,
             "forward_failures": self.forward_failures,
             "directory": str(self.directory),
@@ -115,6 +126,18 @@ class RecordingWriter:
                 except OSError as exc:  # e.g. still no space: keep the first error
                     self.error_text = self.error_text or f"{type(exc).__name__}: {exc}"
 
+    def _write_events(self, *, up_to_s: float) -> None:
+        if self.events is None:
+            return
+        log = self.events.events
+        while self.events_written < len(log) and log[self.events_written].time_s <= up_to_s:
+            event = log[self.events_written]
+            message = typestore().types["std_msgs/msg/String"](
+                data=json.dumps(event.to_dict(with_data=True))
+            )
+            self._bag.write("/safety/events", round(event.time_s * 1e9), message)
+            self.events_written += 1
+
     def _write(self, rows: np.ndarray) -> None:
         if rows.shape[0] == 0:
             return
@@ -127,6 +150,7 @@ class RecordingWriter:
         for k in range(rows.shape[0]):
             row = rows[k]
             stamp = round(float(row[0]) * 1e9)
+            self._write_events(up_to_s=float(row[0]))
             bag.write(
                 "/joint_states",
                 stamp,

@@ -153,6 +153,7 @@ def run_deployment(
     }  # fmt: skip
     if recording is not None:
         resources.update(recording.resources())
+        recording.safety_log = safety_log
     activity = activity_spec
     use_realtime = activity.executor == "realtime" if realtime is None else realtime
     plant = twin if plant_hook is None else _HookedPlant(twin, plant_hook)
@@ -260,6 +261,7 @@ class _Recording:
             ConnectionSpec(source, f"recorder.{signal}") for signal, source in wiring.items()
         ]
         self.writer = None
+        self.safety_log = None
 
     def extras(self):
         return [self.component], self.connections
@@ -276,7 +278,9 @@ class _Recording:
 
         if directory is None:
             return
-        self.writer = RecordingWriter(directory, self.ring, self.robot.geometry)
+        self.writer = RecordingWriter(
+            directory, self.ring, self.robot.geometry, events=self.safety_log
+        )
         self.writer.start()
 
     def stop(self) -> dict | None:
