@@ -193,6 +193,31 @@ class SafetyLog:
 Positive4List = Positive4
 
 
+@dataclass(frozen=True)
+class _Limits:
+    """The thresholds as plain floats and lists, for the cycle."""
+
+    q_lo: list[float]
+    q_hi: list[float]
+    v_max: list[float]
+    jump: float
+    frozen_v: float
+    frozen_s: float
+    runaway_speed: float
+    runaway_v: float
+    runaway_s: float
+    u_sat: list[float]
+    saturation_s: float
+    force_per_amp: list[float]
+    overload_n: list[float]
+    overload_s: float
+    following: float
+    pose_lo: list[float]
+    pose_hi: list[float]
+    vref_max: list[float]
+    aref_max: list[float]
+
+
 class SafetyProperties(BaseModel):
     """Thresholds (docs/safety.md gives each one's reason)."""
 
@@ -320,6 +345,31 @@ class SafetyMonitor(Component):
         self.mode = SafetyMode.RUN
         self.reaction = Reaction.NONE
         self._logged: set[FaultCode] = set()
+        p = self.properties
+        self._limits = _Limits(
+            q_lo=self._q_lo,
+            q_hi=self._q_hi,
+            v_max=list(p.velocity_limit_m_s),
+            jump=p.encoder_jump_limit_m,
+            frozen_v=p.frozen_command_v,
+            frozen_s=p.frozen_time_s,
+            runaway_speed=p.runaway_speed_m_s,
+            runaway_v=p.runaway_command_v,
+            runaway_s=p.runaway_time_s,
+            u_sat=[0.999 * x for x in p.u_max_v],
+            saturation_s=p.saturation_time_s,
+            force_per_amp=self._force_per_amp,
+            overload_n=list(p.overload_force_n),
+            overload_s=p.overload_time_s,
+            following=p.following_error_limit_m,
+            pose_lo=list(p.workspace_min),
+            pose_hi=list(p.workspace_max),
+            vref_max=list(p.reference_velocity_limit_m_s),
+            aref_max=list(p.reference_acceleration_limit_m_s2),
+        )
+        self._frozen_t, self._runaway_t = [0.0] * 4, [0.0] * 4
+        self._saturation_t, self._overload_t = [0.0] * 4, [0.0] * 4
+        self._ref_safe: list[float] | None = None
         self._force = [0.0] * 4
         self._force_decay = math.exp(-self._clock.period_s / self.properties.overload_filter_s)
         self._flight_rows = 0
@@ -328,15 +378,10 @@ class SafetyMonitor(Component):
         self._vref_prev: list[float] | None = None
         self._hold: list[float] | None = None
         self._stop_started = 0.0
-        self._timers = {
-            "frozen": [0.0] * 4,
-            "runaway": [0.0] * 4,
-            "overload": [0.0] * 4,
-            "saturation": [0.0] * 4,
-            "standstill": 0.0,
-        }
+        self._timers = {"standstill": 0.0}
         self._out_enable.write([True])
         self._out_mode.write([int(SafetyMode.RUN)])
+        self._mode_written = int(SafetyMode.RUN)
         return True
 
     # -- the cycle ---------------------------------------------------------- #
@@ -361,12 +406,13 @@ class SafetyMonitor(Component):
         self._record(now, q, v, q_ref, u)
         p = self.properties
         # Sensors: nothing else can be judged on a measurement that is not a number.
-        if not all(math.isfinite(x) for x in (*q, *v)):
+        # A NaN or inf anywhere makes the sum non-finite: one test per cycle.
+        if not math.isfinite(sum(q) + sum(v)):
             self._fault(FaultCode.SENSOR_NOT_FINITE, f"measured q {q}, v {v}")
         elif self.mode is not SafetyMode.STOPPED:
             # Once stopped (drives off, brakes on) the plausibility checks have nothing to judge.
             self._check_measurements(q, v, u, T, p)
-        ref_ok = fr is not Freshness.NO_DATA and all(math.isfinite(x) for x in (*q_ref, *pose_ref))
+        ref_ok = fr is not Freshness.NO_DATA and math.isfinite(sum(q_ref) + sum(pose_ref))
         if not ref_ok and fr is not Freshness.NO_DATA:
             self._fault(FaultCode.REFERENCE_NOT_FINITE, f"reference q_d {q_ref}, pose {pose_ref}")
         elif ref_ok:
@@ -379,117 +425,114 @@ class SafetyMonitor(Component):
         self._act(q, v, q_ref if ref_ok else None, now, p)
 
     def _check_measurements(self, q, v, u, T, p) -> None:
-        timers = self._timers
+        # Plain floats and local names: this runs every cycle (benchmarks/bench_rt.py).
+        lim = self._limits
+        frozen_t, runaway_t, saturation_t = self._frozen_t, self._runaway_t, self._saturation_t
+        q_prev = self._q_prev
+        fault = self._fault
         for k in range(4):
-            if not self._q_lo[k] <= q[k] <= self._q_hi[k]:
-                self._fault(
+            qk, vk, uk = q[k], v[k], u[k]
+            avk, auk = abs(vk), abs(uk)
+            if not lim.q_lo[k] <= qk <= lim.q_hi[k]:
+                fault(
                     FaultCode.STROKE_LIMIT,
-                    f"q[{k}] = {q[k]:.5f} m outside "
-                    f"[{self._q_lo[k]:.4f}, {self._q_hi[k]:.4f}] m (stroke with margin)",
+                    f"q[{k}] = {qk:.5f} m outside [{lim.q_lo[k]:.4f}, "
+                    f"{lim.q_hi[k]:.4f}] m (stroke with margin)",
                 )
-            if abs(v[k]) > p.velocity_limit_m_s[k]:
-                self._fault(
-                    FaultCode.VELOCITY_LIMIT,
-                    f"|v[{k}]| = {abs(v[k]):.4f} m/s > {p.velocity_limit_m_s[k]} m/s",
-                )
-            if self._q_prev is not None:
-                dq = q[k] - self._q_prev[k]
-                if abs(dq) > p.encoder_jump_limit_m:
-                    self._fault(
-                        FaultCode.ENCODER_JUMP, f"q[{k}] moved {dq * 1e3:.3f} mm in one cycle"
-                    )
-                # A large command and not one count of motion: the encoder is not seeing the motor.
-                frozen = abs(u[k]) > p.frozen_command_v and dq == 0.0
-                timers["frozen"][k] = timers["frozen"][k] + T if frozen else 0.0
-                if timers["frozen"][k] >= p.frozen_time_s:
-                    self._fault(
+            if avk > lim.v_max[k]:
+                fault(FaultCode.VELOCITY_LIMIT, f"|v[{k}]| = {avk:.4f} m/s > {lim.v_max[k]} m/s")
+            if q_prev is not None:
+                dq = qk - q_prev[k]
+                if abs(dq) > lim.jump:
+                    fault(FaultCode.ENCODER_JUMP, f"q[{k}] moved {dq * 1e3:.3f} mm in one cycle")
+                # A large command and not one count of motion: the encoder does not see the motor.
+                frozen_t[k] = frozen_t[k] + T if (auk > lim.frozen_v and dq == 0.0) else 0.0
+                if frozen_t[k] >= lim.frozen_s:
+                    fault(
                         FaultCode.ENCODER_FROZEN,
-                        f"q[{k}] unchanged for {timers['frozen'][k]:.3f} s under {u[k]:.2f} V",
+                        f"q[{k}] unchanged for {frozen_t[k]:.3f} s under {uk:.2f} V",
                     )
-            against = (
-                u[k] * v[k] < 0.0
-                and abs(v[k]) > p.runaway_speed_m_s
-                and abs(u[k]) > p.runaway_command_v
-            )
-            timers["runaway"][k] = timers["runaway"][k] + T if against else 0.0
-            if timers["runaway"][k] >= p.runaway_time_s:
-                self._fault(
+            against = uk * vk < 0.0 and avk > lim.runaway_speed and auk > lim.runaway_v
+            runaway_t[k] = runaway_t[k] + T if against else 0.0
+            if runaway_t[k] >= lim.runaway_s:
+                fault(
                     FaultCode.MOTOR_RUNAWAY,
-                    f"axis {k} moves at {v[k]:.3f} m/s against "
-                    f"{u[k]:.2f} V for {timers['runaway'][k]:.3f} s",
+                    f"axis {k} moves at {vk:.3f} m/s against {uk:.2f} V for {runaway_t[k]:.3f} s",
                 )
             # Leaky: a command chattering at its limit is still saturated.
-            saturated = abs(u[k]) >= 0.999 * p.u_max_v[k]
-            timers["saturation"][k] = (
-                timers["saturation"][k] + T if saturated else max(timers["saturation"][k] - T, 0.0)
-            )
-            if timers["saturation"][k] >= p.saturation_time_s:
-                self._fault(
-                    FaultCode.SATURATION,
-                    f"axis {k} command saturated at {u[k]:.2f} V "
-                    f"for {timers['saturation'][k]:.3f} s",
-                )
+            if auk >= lim.u_sat[k]:
+                saturation_t[k] += T
+                if saturation_t[k] >= lim.saturation_s:
+                    fault(
+                        FaultCode.SATURATION,
+                        f"axis {k} command saturated at {uk:.2f} V for {saturation_t[k]:.3f} s",
+                    )
+            elif saturation_t[k] > 0.0:
+                saturation_t[k] = max(saturation_t[k] - T, 0.0)
         if self._current is not None:
             # The force from the motor current, low-passed: the current itself
             # chatters with the command (one count is 0.4 V at these gains).
             currents = self._current.read().tolist()
             keep = self._force_decay
+            force_f, overload_t = self._force, self._overload_t
             for k in range(4):
-                self._force[k] = (
-                    keep * self._force[k] + (1.0 - keep) * currents[k] * self._force_per_amp[k]
-                )
-                force = abs(self._force[k])
-                over = force > p.overload_force_n[k]
-                timers["overload"][k] = timers["overload"][k] + T if over else 0.0
-                if over and timers["overload"][k] >= p.overload_time_s:
-                    self._fault(
-                        FaultCode.OVERLOAD,
-                        f"axis {k} force {force:.0f} N > "
-                        f"{p.overload_force_n[k]:.0f} N (from motor current)",
-                    )
-        if self._out_ref.sequence:
-            ref = self._out_ref.value
+                force_f[k] = keep * force_f[k] + (1.0 - keep) * currents[k] * lim.force_per_amp[k]
+                force = abs(force_f[k])
+                if force > lim.overload_n[k]:
+                    overload_t[k] += T
+                    if overload_t[k] >= lim.overload_s:
+                        fault(
+                            FaultCode.OVERLOAD,
+                            f"axis {k} force {force:.0f} N > "
+                            f"{lim.overload_n[k]:.0f} N (from motor current)",
+                        )
+                else:
+                    overload_t[k] = 0.0
+        if self._ref_safe is not None:
+            ref = self._ref_safe
             for k in range(4):
-                error = q[k] - float(ref[k])
-                if abs(error) > p.following_error_limit_m:
-                    self._fault(
+                error = q[k] - ref[k]
+                if abs(error) > lim.following:
+                    fault(
                         FaultCode.FOLLOWING_ERROR,
-                        f"q[{k}] is {error * 1e3:.2f} mm from "
-                        f"its reference (limit {p.following_error_limit_m * 1e3:.1f} mm)",
+                        f"q[{k}] is {error * 1e3:.2f} mm from its "
+                        f"reference (limit {lim.following * 1e3:.1f} mm)",
                     )
         self._q_prev = q
 
     def _check_reference(self, q_ref, pose_ref, T, p) -> None:
+        lim = self._limits
+        ref_prev, vref_prev = self._ref_prev, self._vref_prev
+        vref = [0.0] * 4
         for k in range(4):
-            if not self._q_lo[k] <= q_ref[k] <= self._q_hi[k]:
+            if not lim.q_lo[k] <= q_ref[k] <= lim.q_hi[k]:
                 self._fault(
                     FaultCode.REFERENCE_STROKE_LIMIT,
                     f"q_d[{k}] = {q_ref[k]:.5f} m outside the stroke with margin",
                 )
-            if not p.workspace_min[k] <= pose_ref[k] <= p.workspace_max[k]:
+            if not lim.pose_lo[k] <= pose_ref[k] <= lim.pose_hi[k]:
                 self._fault(
                     FaultCode.WORKSPACE_LIMIT,
                     f"reference pose[{k}] = {pose_ref[k]:.4f} "
-                    f"outside [{p.workspace_min[k]}, {p.workspace_max[k]}]",
+                    f"outside [{lim.pose_lo[k]}, {lim.pose_hi[k]}]",
                 )
-        if self._ref_prev is not None:
-            vref = [(a - b) / T for a, b in zip(q_ref, self._ref_prev, strict=True)]
-            for k in range(4):
-                if abs(vref[k]) > p.reference_velocity_limit_m_s[k]:
+            if ref_prev is None:
+                continue
+            vref[k] = (q_ref[k] - ref_prev[k]) / T
+            if abs(vref[k]) > lim.vref_max[k]:
+                self._fault(
+                    FaultCode.REFERENCE_VELOCITY_LIMIT,
+                    f"reference speed of q[{k}] {abs(vref[k]):.4f} m/s > {lim.vref_max[k]} m/s",
+                )
+            if vref_prev is not None:
+                aref = (vref[k] - vref_prev[k]) / T
+                if abs(aref) > lim.aref_max[k]:
                     self._fault(
-                        FaultCode.REFERENCE_VELOCITY_LIMIT,
-                        f"reference speed of q[{k}] "
-                        f"{abs(vref[k]):.4f} m/s > {p.reference_velocity_limit_m_s[k]} m/s",
+                        FaultCode.REFERENCE_ACCELERATION_LIMIT,
+                        f"reference acceleration "
+                        f"of q[{k}] {abs(aref):.3f} m/s^2 > {lim.aref_max[k]} m/s^2",
                     )
-                if self._vref_prev is not None:
-                    aref = (vref[k] - self._vref_prev[k]) / T
-                    if abs(aref) > p.reference_acceleration_limit_m_s2[k]:
-                        self._fault(
-                            FaultCode.REFERENCE_ACCELERATION_LIMIT,
-                            f"reference acceleration "
-                            f"of q[{k}] {abs(aref):.3f} m/s^2 > "
-                            f"{p.reference_acceleration_limit_m_s2[k]} m/s^2",
-                        )
+        if ref_prev is not None:
             self._vref_prev = vref
         self._ref_prev = q_ref
 
@@ -529,7 +572,7 @@ class SafetyMonitor(Component):
             self._hold = list(q)
         elif reaction is Reaction.PROTECTIVE and mode is SafetyMode.RUN:
             mode = SafetyMode.PROTECTIVE_STOP
-            self._hold = list(self._out_ref.value.tolist() if self._out_ref.sequence else q)
+            self._hold = list(self._ref_safe if self._ref_safe is not None else q)
         if mode is SafetyMode.PROTECTIVE_STOP:
             moving = max(abs(x) for x in v) > p.standstill_speed_m_s
             self._timers["standstill"] = (
@@ -549,22 +592,21 @@ class SafetyMonitor(Component):
         self.mode = mode
         if mode is SafetyMode.RUN and q_ref is not None:
             self._out_ref.write(q_ref)
+            self._ref_safe = q_ref
         elif mode in (SafetyMode.PROTECTIVE_STOP, SafetyMode.STOPPING) and self._hold is not None:
             self._out_ref.write(self._hold)
+            self._ref_safe = self._hold
         if mode is SafetyMode.STOPPED and self._out_enable.value[0]:
             self._out_enable.write([False])
-        self._out_mode.write([int(mode)])
+        if int(mode) != self._mode_written:
+            self._out_mode.write([int(mode)])
+            self._mode_written = int(mode)
 
     # -- flight recorder ---------------------------------------------------- #
 
     def _record(self, now, q, v, q_ref, u) -> None:
         n = self._flight.shape[0]
-        row = self._flight[self._flight_rows % n]
-        row[0] = now
-        row[1:5] = q
-        row[5:9] = v
-        row[9:13] = q_ref
-        row[13:17] = u
+        self._flight[self._flight_rows % n] = (now, *q, *v, *q_ref, *u)
         self._flight_rows += 1
 
     def _flight_copy(self) -> np.ndarray:
