@@ -71,12 +71,20 @@ def test_faults_are_detected_within_their_limits(campaign):
         assert by_id[refused]["max_overshoot_m"] == 0.0
 
 
-def test_normal_movements_raise_no_fault():
+def test_normal_movements_raise_no_fault_and_keep_the_loops_closed():
     for kind, duration in (("paper_movement_1", 16.0), ("paper_movement_2", 19.0)):
-        run = run_deployment(PAPER_PID, duration_s=duration, properties={
+        closure = []
+
+        def sample(twin, t, closure=closure):
+            if round(t * 1000) % 10 == 0:
+                closure.append(twin.state().closure_error_m)
+
+        run = run_deployment(PAPER_PID, duration_s=duration, plant_hook=sample, properties={
             "reference": {"trajectory": {"kind": kind, "parameters": {}}}})  # fmt: skip
         assert run.summary["safety"]["events"] == [], kind
         assert run.summary["safety"]["final_mode"] == "RUN"
+        # The twin's loop closure during the paper's movements (issue 3): measured 3.6e-7 m.
+        assert len(closure) > 1000 and max(closure) <= 1e-6, (kind, max(closure))
 
 
 def test_an_event_carries_the_last_second_of_loop_data(tmp_path):
