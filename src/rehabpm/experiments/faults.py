@@ -97,7 +97,7 @@ class _Probe:
 def _final(twin) -> tuple[bool, list[float]]:
     """Brakes and the DAC's commanded volts at the end (after the stop path)."""
     state = twin.state()
-    return bool(state.brakes_engaged.all()), twin._board.volts.tolist()
+    return bool(state.brakes_engaged.all()), list(twin._board.volts_list)
 
 
 def _held_with_power(probe: _Probe, from_s: float) -> bool:

@@ -36,7 +36,6 @@ from rehabpm.hardware.cards import (
     IndexLatch,
     dac_code_one,
     dac_volts_one,
-    wrap_counts,
 )
 from rehabpm.kinematics import inverse_full
 from rehabpm.kinematics.limbs import JointCoordinates, spherical_angles
@@ -290,8 +289,7 @@ class _Board:
     """Every value the simulated cards and the amplifier share (one place, plain state)."""
 
     def __init__(self, n_delay: int) -> None:
-        self.codes = np.zeros(N_AXES, dtype=np.int32)
-        self.volts = np.zeros(N_AXES)
+        self.codes_list = [0] * N_AXES
         self.volts_list = [0.0] * N_AXES
         self.delay_line = [[0.0] * N_AXES for _ in range(max(n_delay, 1))]
         self.delay_head = 0
@@ -353,22 +351,22 @@ class SimulatedDac:
         return np.array(codes, dtype=np.int32)
 
     def _set(self, codes: list[int]) -> None:
+        # Plain lists: written every control cycle; arrays are made on reading.
         cards = self._twin.robot.cards
         lo, hi = cards.dac_range_v
         board = self._twin._board
-        board.codes[:] = codes
+        board.codes_list = codes
         board.volts_list = [dac_volts_one(c, cards.dac_bits, lo, hi) for c in codes]
-        board.volts[:] = board.volts_list
 
     def read_back(self) -> np.ndarray:
         stuck = self._twin.faults.dac_stuck_volts
         if stuck is not None:
             return np.full(N_AXES, stuck)
-        return self._twin._board.volts.copy()
+        return np.array(self._twin._board.volts_list)
 
     def codes(self) -> np.ndarray:
         """The codes currently held, ``(4,)`` int."""
-        return self._twin._board.codes.copy()
+        return np.array(self._twin._board.codes_list, dtype=np.int32)
 
 
 class SimulatedDigitalIO:
@@ -546,6 +544,7 @@ class Twin:
         drives = robot.drives
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
         self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
+        self._counter_modulus = 1 << robot.cards.counter_bits
         counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
         self._counts_per_m_list = counts_per_m.tolist()
         self._index_angle = robot.cards.index_angle_rad.tolist()
@@ -739,14 +738,20 @@ class Twin:
         qpos = self._physics.data.qpos
         slots = self._loop.qpos
         offset = self._board.count_offset
-        counts = [self._raw_count(k, qpos[slots[k]]) + offset[k] for k in range(N_AXES)]
+        q0, per_m, floor = self._q0_list, self._counts_per_m_list, math.floor
+        # Inline _raw_count: this runs every control cycle.
+        counts = [
+            floor((qpos[slots[k]] - q0[k]) * per_m[k] + 0.5) + offset[k] for k in range(N_AXES)
+        ]
         for k, frozen in enumerate(faults.frozen_counts):
             if frozen is not None:
                 counts[k] = frozen
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
             counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]
-        return wrap_counts(np.array(counts, dtype=np.int64), self.robot.cards.counter_bits)
+        # The card's wrap (hardware.cards.wrap_counts), on plain ints.
+        modulus = self._counter_modulus
+        return np.array([n % modulus for n in counts], dtype=np.uint32)
 
     def _preset_counts(self, counts: np.ndarray) -> None:
         qpos = self._physics.data.qpos
