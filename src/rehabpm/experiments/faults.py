@@ -391,10 +391,11 @@ def _overruns(in_a_row: bool) -> Callable[[Path], Outcome]:
             duration_s=1.0,
             injections=[(0.5, slow)],
             realtime=True,
-            # The one-overrun case allows 20 in a row: this shared VM makes a few by itself.
+            # One late cycle must be counted and must not stop the run: policy "count"
+            # (a hypervisor stall of this shared VM can add overruns in a row by itself).
             activity={
-                "overrun_policy": "fault",
-                "fault_after": 5 if in_a_row else 20,
+                "overrun_policy": "fault" if in_a_row else "count",
+                "fault_after": 5,
                 "priority": 80,
                 "cpu": None,
             },
