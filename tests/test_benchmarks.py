@@ -15,27 +15,25 @@ from conftest import UPV_LAB
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_kinematics_benchmark_quick_run(tmp_path: Path) -> None:
-    if not UPV_LAB.is_dir():
-        pytest.skip(f"UPV lab data not found in {UPV_LAB}")
-    out = tmp_path / "kinematics.json"
+def quick_run(script: str, out: Path, timeout_s: float = 180) -> dict:
+    """Run ``benchmarks/<script> --quick --out <out>``; the report it wrote."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
     run = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "benchmarks" / "bench_kinematics.py"),
-            "--quick",
-            "--out",
-            str(out),
-        ],
+        [sys.executable, str(REPO / "benchmarks" / script), "--quick", "--out", str(out)],
         capture_output=True,
         text=True,
         env=env,
-        timeout=120,
+        timeout=timeout_s,
         check=False,
     )
     assert run.returncode == 0, run.stdout + run.stderr
-    report = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+def test_kinematics_benchmark_quick_run(tmp_path: Path) -> None:
+    if not UPV_LAB.is_dir():
+        pytest.skip(f"UPV lab data not found in {UPV_LAB}")
+    report = quick_run("bench_kinematics.py", tmp_path / "kinematics.json", timeout_s=120)
     assert report["checks"]["ok"] and not report["checks"]["failures"]
     assert len(report["checks"]["items"]) >= 15
     assert {case["id"] for case in report["cases"]} >= {"inverse_batch", "forward_batch_guess"}
@@ -44,18 +42,7 @@ def test_kinematics_benchmark_quick_run(tmp_path: Path) -> None:
 
 
 def test_twin_benchmark_quick_run(tmp_path: Path) -> None:
-    out = tmp_path / "twin.json"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    run = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / "bench_twin.py"), "--quick", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-        check=False,
-    )
-    assert run.returncode == 0, run.stdout + run.stderr
-    report = json.loads(out.read_text())
+    report = quick_run("bench_twin.py", tmp_path / "twin.json", timeout_s=120)
     assert [case["id"] for case in report["cases"]] == ["held", "sinking"]
     for case in report["cases"]:
         assert case["periods"] == 1000
@@ -65,18 +52,7 @@ def test_twin_benchmark_quick_run(tmp_path: Path) -> None:
 
 
 def test_rt_benchmark_quick_run(tmp_path: Path) -> None:
-    out = tmp_path / "rt.json"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    run = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / "bench_rt.py"), "--quick", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=180,
-        check=False,
-    )
-    assert run.returncode == 0, run.stdout + run.stderr
-    report = json.loads(out.read_text())
+    report = quick_run("bench_rt.py", tmp_path / "rt.json")
     cases = report["cases"]
     assert cases["cycle"]["compute_us"]["samples"] == 1000
     assert cases["lockstep"]["status"] == "completed" and cases["lockstep"]["realtime_factor"] > 0

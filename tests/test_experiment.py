@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -143,37 +138,10 @@ def test_every_run_with_out_records(tmp_path):
 
 
 def test_a_killed_run_loses_at_most_the_last_second(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    from rehabpm.experiments.faults import kill_a_recording_run
+
     out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "rehabpm.cli",
-            "run",
-            str(PAPER_PID),
-            "--duration",
-            "16",
-            "--out",
-            str(out),
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            files = list((out / "recording").glob("*.mcap")) if (out / "recording").is_dir() else []
-            if len(files) >= 4:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the run ended before it could be killed"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    assert kill_a_recording_run(out, segments=4), "the run ended before it could be killed"
     # Directly readable: every closed segment.
     direct = [stamp for topic, stamp, _ in read_bag(out / "recording") if topic == "/joint_states"]
     assert len(direct) >= 2000

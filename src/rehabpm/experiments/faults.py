@@ -32,7 +32,7 @@ import numpy as np
 from rehabpm.components.safety import Homing
 from rehabpm.experiments.runner import REPO, load_deployment, robot_of, run_deployment
 
-__all__ = ["CASES", "Case", "run_campaign", "run_case"]
+__all__ = ["CASES", "Case", "kill_a_recording_run", "run_campaign", "run_case"]
 
 PAPER_PID = REPO / "deployments" / "paper_pid.toml"
 INJECT_AT_S = 4.0
@@ -582,32 +582,35 @@ def _bad_robot_file(replace: tuple[str, str], expect: str) -> Callable[[Path], O
     return run
 
 
+def kill_a_recording_run(out: Path, *, segments: int = 3, timeout_s: float = 60.0) -> bool:
+    """Start ``rehabpm run --out out`` in a process and SIGKILL it once ``segments`` exist.
+
+    Returns whether it was still running when killed (the recording is ``out/recording``).
+    """
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    command = [sys.executable, "-m", "rehabpm.cli", "run", str(PAPER_PID), "--duration", "16"]
+    proc = subprocess.Popen(
+        [*command, "--out", str(out)], env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and len(list(out.glob("recording/*.mcap"))) < segments:
+            time.sleep(0.05)
+        alive = proc.poll() is None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return alive
+
+
 def _killed_recording(folder: Path) -> Outcome:
     from rehabpm.bridges.mcap import read_bag
 
     out = folder / "killed"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "rehabpm.cli",
-            "run",
-            str(PAPER_PID),
-            "--duration",
-            "16",
-            "--out",
-            str(out),
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(list(out.glob("recording/*.mcap"))) < 3:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=10)
+    kill_a_recording_run(out)
     stamps = [s for topic, s, _ in read_bag(out / "recording") if topic == "/joint_states"]
     passed = len(stamps) >= 1000 and bool(np.all(np.diff(stamps) == 1_000_000))
     return Outcome(

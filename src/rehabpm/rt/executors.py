@@ -169,6 +169,15 @@ class Executor:
                 )
             started.append(component)
 
+    def _cycles(self, duration_s: float) -> int:
+        """``duration_s`` in periods; it must be a positive whole number of them."""
+        n = round(duration_s / self.period_s)
+        if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
+            raise ValueError(
+                f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s"
+            )
+        return n
+
     def _port(self, name: str):
         component, _, port = name.partition(".")
         return self.graph.by_name[component].output_ports[port]
@@ -236,11 +245,7 @@ class LockstepExecutor(Executor):
         progress: Callable[[CycleStatistics, float], None] | None = None,
         progress_every: int = 250,
     ) -> RunResult:
-        n = round(duration_s / self.period_s)
-        if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
-            raise ValueError(
-                f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s"
-            )
+        n = self._cycles(duration_s)
         self._prepare(n)
         stats = self.statistics
         clock = time.perf_counter_ns
@@ -324,11 +329,7 @@ class RealtimeExecutor(Executor):
         progress: Callable[[CycleStatistics, float], None] | None = None,
         progress_interval_s: float = 0.25,
     ) -> RunResult:
-        n = round(duration_s / self.period_s)
-        if n < 1 or abs(n * self.period_s - duration_s) > 1e-9 * max(duration_s, 1.0):
-            raise ValueError(
-                f"run: duration {duration_s} s must be a positive multiple of {self.period_s} s"
-            )
+        n = self._cycles(duration_s)
         self._prepare(n)
         outcome: dict[str, Any] = {}
         # Other Python threads (recorder, bridges) hold the GIL for up to the
