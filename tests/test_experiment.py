@@ -154,3 +154,14 @@ def test_a_killed_run_loses_at_most_the_last_second(tmp_path):
     # What was lost without recover is at most the last second of what was written.
     assert recovered[-1] - direct[-1] <= 1_000_000_000
     assert report["message_count"] >= 6 * len(recovered) - 6
+
+
+def test_recorded_orientation_is_the_mechanisms():
+    """The recorder's closed-form quaternion is the kinematics' R_f_m = Ry(pitch) Rz(yaw)."""
+    from rehabpm.bridges.mcap import quaternion_from_rotation
+    from rehabpm.bridges.recording import pose_quaternion
+    from rehabpm.kinematics import rotation_f_m
+
+    for pitch, yaw in np.random.default_rng(4).uniform(-1.2, 1.2, size=(200, 2)):
+        expected = quaternion_from_rotation(rotation_f_m(pitch, yaw))
+        np.testing.assert_allclose(pose_quaternion(pitch, yaw), expected, atol=1e-12)
