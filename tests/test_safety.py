@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rehabpm.experiments.faults import CASES, run_campaign
-from rehabpm.experiments.runner import run_deployment
+from rehabpm.experiments.runner import movement_properties, run_deployment
 from tests_paths import PAPER_PID
 
 REQUIRED = {
@@ -79,8 +79,9 @@ def test_normal_movements_raise_no_fault_and_keep_the_loops_closed():
             if round(t * 1000) % 10 == 0:
                 closure.append(twin.state().closure_error_m)
 
-        run = run_deployment(PAPER_PID, duration_s=duration, plant_hook=sample, properties={
-            "reference": {"trajectory": {"kind": kind, "parameters": {}}}})  # fmt: skip
+        run = run_deployment(
+            PAPER_PID, duration_s=duration, plant_hook=sample, properties=movement_properties(kind)
+        )
         assert run.summary["safety"]["events"] == [], kind
         assert run.summary["safety"]["final_mode"] == "RUN"
         # The twin's loop closure during the paper's movements (issue 3): measured 3.6e-7 m.

@@ -190,9 +190,6 @@ class SafetyLog:
         return [e.to_dict() for e in self.events]
 
 
-Positive4List = Positive4
-
-
 @dataclass(frozen=True)
 class _Limits:
     """The thresholds as plain floats and lists, for the cycle."""

@@ -30,7 +30,13 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm.components.safety import Homing
-from rehabpm.experiments.runner import REPO, load_deployment, robot_of, run_deployment
+from rehabpm.experiments.runner import (
+    REPO,
+    load_deployment,
+    movement_properties,
+    robot_of,
+    run_deployment,
+)
 
 __all__ = ["CASES", "Case", "kill_a_recording_run", "run_campaign", "run_case"]
 
@@ -87,17 +93,17 @@ class _Probe:
             action(twin, self.context)
         if self.per_cycle is not None:
             self.per_cycle(twin, t, self.context)
+        q, powered, braked, _ = twin.drive_status()
         self.times.append(t)
-        self.q_true.append(twin._q_list())
-        board = twin._board
-        self.powered.append(board.relay_ok and board.amplifier_enable and twin.faults.powered)
-        self.braked.append(bool(twin._engaged.all()))
+        self.q_true.append(q)
+        self.powered.append(powered)
+        self.braked.append(braked)
 
 
 def _final(twin) -> tuple[bool, list[float]]:
     """Brakes and the DAC's commanded volts at the end (after the stop path)."""
     state = twin.state()
-    return bool(state.brakes_engaged.all()), list(twin._board.volts_list)
+    return bool(state.brakes_engaged.all()), twin.drive_status()[3]
 
 
 def _held_with_power(probe: _Probe, from_s: float) -> bool:
@@ -835,11 +841,7 @@ CASES: list[Case] = [
         "refused before start",
         _refused(
             "leaves the limits",
-            properties={
-                "reference": {
-                    "trajectory": {"kind": "paper_movement_1", "parameters": {"z_center_m": 0.95}}
-                }
-            },
+            properties=movement_properties("paper_movement_1", z_center_m=0.95),
         ),
     ),
     Case(
@@ -848,11 +850,7 @@ CASES: list[Case] = [
         "refused before start",
         _refused(
             "too fast",
-            properties={
-                "reference": {
-                    "trajectory": {"kind": "paper_movement_1", "parameters": {"frequency_hz": 1.0}}
-                }
-            },
+            properties=movement_properties("paper_movement_1", frequency_hz=1.0),
         ),
     ),
     Case(
@@ -861,14 +859,7 @@ CASES: list[Case] = [
         "refused before start",
         _refused(
             "singularity",
-            properties={
-                "reference": {
-                    "trajectory": {
-                        "kind": "paper_movement_1",
-                        "parameters": {"yaw_amplitude_rad": 0.12},
-                    }
-                }
-            },
+            properties=movement_properties("paper_movement_1", yaw_amplitude_rad=0.12),
         ),
     ),
     Case(

@@ -25,7 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm import analysis
-from rehabpm.experiments.runner import REPO, load_deployment, robot_of, run_deployment
+from rehabpm.experiments.runner import (
+    REPO,
+    load_deployment,
+    movement_properties,
+    robot_of,
+    run_deployment,
+)
 from rehabpm.trajectories import PaperMovement1, PaperMovement2, paper_movement_1, paper_movement_2
 
 __all__ = [
@@ -172,7 +178,7 @@ def run_paper_movement_quick(deployment, movement: str, *, pid: dict | None = No
     loaded = load_deployment(deployment)
     trajectory = make(robot_of(loaded).geometry, **parameters)
     period = loaded.activity.period_s
-    properties = {"reference": {"trajectory": {"kind": kind, "parameters": parameters}}}
+    properties = movement_properties(kind, **parameters)
     if pid:
         properties["pid"] = pid
     duration = math.ceil(trajectory.duration_s / period - 1e-9) * period
@@ -224,7 +230,7 @@ def run_paper_experiment(
             duration_s=duration,
             out_dir=folder,
             seed=seed,
-            properties={"reference": {"trajectory": {"kind": kind, "parameters": chosen}}},
+            properties=movement_properties(kind, **chosen),
             progress=None if progress is None else (lambda s, t, n=name: progress(n, s, t)),
         )
         steady = trajectory.steady_interval_s

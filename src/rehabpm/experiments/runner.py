@@ -39,7 +39,13 @@ from rehabpm.rt import (
     RunResult,
 )
 
-__all__ = ["Run", "load_deployment", "run_deployment", "tracking_metrics"]
+__all__ = [
+    "Run",
+    "load_deployment",
+    "movement_properties",
+    "run_deployment",
+    "tracking_metrics",
+]
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -69,6 +75,11 @@ def robot_of(deployment: Deployment) -> Robot:
         if relative.suffix == ".toml" and relative.is_file():
             return Robot.load(relative)
     return Robot.load(name if candidate.suffix == ".toml" else robot_file(name))
+
+
+def movement_properties(kind: str, **parameters: Any) -> dict:
+    """Properties that make the ``reference`` component follow a trajectory ``kind``."""
+    return {"reference": {"trajectory": {"kind": kind, "parameters": parameters}}}
 
 
 def tracking_metrics(measured: np.ndarray, reference: np.ndarray) -> dict:

@@ -813,6 +813,13 @@ class Twin:
 
     # -- truth ------------------------------------------------------------- #
 
+    def drive_status(self) -> tuple[list[float], bool, bool, list[float]]:
+        """Cheap truth for per-cycle probes: ``(q, drives powered, all brakes engaged,
+        DAC volts as commanded)`` (a stuck output reads back otherwise)."""
+        board = self._board
+        powered = board.relay_ok and board.amplifier_enable and self.faults.powered
+        return self._q_list(), powered, bool(self._engaged.all()), list(board.volts_list)
+
     def actuated_truth(self, out: np.ndarray) -> None:
         """Write the true ``q`` (m), ``q_dot`` (m/s) and motor currents (A) into ``out`` ``(12,)``.
 
