@@ -514,15 +514,62 @@ def run(
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
+    ros2: Annotated[
+        bool,
+        typer.Option(
+            "--ros2", help="Publish on ROS 2 over DDS (docs/ros2.md); implies --realtime."
+        ),
+    ] = False,
+    ros2_rate: Annotated[
+        float, typer.Option("--ros2-rate", metavar="HZ", help="Publishing rate of the state.")
+    ] = 50.0,
+    domain_id: Annotated[
+        int | None,
+        typer.Option("--domain-id", help="DDS domain. Default: ROS_DOMAIN_ID, else 0."),
+    ] = None,
+    interface: Annotated[
+        str,
+        typer.Option(
+            "--interface",
+            help="Network interface for DDS. Default 'lo': this host only. Another one "
+            "leaves loopback.",
+        ),
+    ] = "lo",
+    peers: Annotated[
+        list[str] | None,
+        typer.Option("--peer", help="A unicast discovery peer (repeat). Default: 127.0.0.1."),
+    ] = None,
+    multicast: Annotated[
+        bool, typer.Option("--multicast", help="Allow DDS multicast (off by default).")
+    ] = False,
 ) -> None:
     """Run a deployment on the digital twin and summarise tracking and cycle statistics."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from rehabpm.experiments.runner import run_deployment
+    from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
 
     errors = _deployment_errors()
     with _errors_to_exit():
+        attachments = []
+        source = deployment
         try:
+            if ros2:
+                from rehabpm.bridges.dds import NetworkOptions
+                from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
+
+                if realtime is False:
+                    raise ValueError("--ros2 runs on the wall clock: it cannot be --lockstep")
+                realtime = True
+                source = load_deployment(deployment)
+                network = NetworkOptions(
+                    domain_id=domain_id, interface=interface, multicast=multicast,
+                    peers=tuple(peers) if peers else ("127.0.0.1",),
+                )  # fmt: skip
+                network.resolved_domain()
+                attachments.append(
+                    Ros2Bridge(source, robot_of(source), Ros2Options(rate_hz=ros2_rate,
+                                                                     network=network))
+                )  # fmt: skip
             with Progress(
                 TextColumn("{task.description}"),
                 BarColumn(),
@@ -545,12 +592,13 @@ def run(
                     )
 
                 result = run_deployment(
-                    deployment,
+                    source,
                     duration_s=duration,
                     realtime=realtime,
                     out_dir=out,
                     seed=seed,
                     progress=progress,
+                    attachments=attachments,
                 )
         except errors as exc:
             _print_error(str(exc))
@@ -598,6 +646,17 @@ def _print_run_summary(summary: dict, out: Path | None) -> None:
         table.add_row(f"  {name}", *(f"{stats[k]:.1f}" for k in ("median", "p99", "max")))
     table.add_row("overruns", str(cycle["overruns"]), "", "")
     _stdout.print(table)
+    bridge = summary.get("ros2")
+    if bridge:
+        commands = bridge["commands"]
+        _stdout.print(
+            f"ROS 2 on domain {bridge['network']['domain_id']} "
+            f"({'loopback only' if bridge['network']['loopback_only'] else 'network'}): "
+            f"{bridge['published']['/joint_states']} joint states "
+            f"({bridge['joint_states_rate_hz']:.1f} Hz of {bridge['rate_hz']:.0f}), "
+            f"{bridge['rows_dropped']} rows dropped; commands {commands['accepted']} accepted, "
+            f"{commands['refused']} refused" + (f" ({bridge['error']})" if bridge["error"] else "")
+        )
     if executor.get("realtime"):
         for key, value in executor["realtime"].items():
             _stdout.print(f"  {key}: {'yes' if value['taken'] else 'no'} ({value['detail']})")

@@ -8,7 +8,7 @@ from rehabpm.components.encoders import EncoderCard
 from rehabpm.components.inverse_kinematics import InverseKinematics
 from rehabpm.components.pid import PassivityPID
 from rehabpm.components.recorder import Recorder
-from rehabpm.components.reference import CartesianReference
+from rehabpm.components.reference import CartesianReference, ExternalReference, ReferenceInbox
 from rehabpm.components.safety import SafetyMonitor
 from rehabpm.components.velocity import VelocityEstimation
 
@@ -16,6 +16,7 @@ REGISTRY = {
     cls.__name__: cls
     for cls in (
         CartesianReference,
+        ExternalReference,
         InverseKinematics,
         EncoderCard,
         VelocityEstimation,
@@ -31,9 +32,11 @@ __all__ = [
     "ActuatorCard",
     "CartesianReference",
     "EncoderCard",
+    "ExternalReference",
     "InverseKinematics",
     "PassivityPID",
     "Recorder",
+    "ReferenceInbox",
     "SafetyMonitor",
     "VelocityEstimation",
 ]

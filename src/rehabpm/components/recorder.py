@@ -43,14 +43,16 @@ class Recorder(Component):
         pose_port("pose_ref"),
     )
     requires = ("clock", "recording_ring")
+    ring_resource = "recording_ring"
+    with_truth = True
 
     def configure_hook(self) -> bool:
-        self._ring = self.resources["recording_ring"]
+        self._ring = self.resources[self.ring_resource]
         if self._ring.width != WIDTH:
             self.error_reason = f"recording ring is {self._ring.width} wide, rows are {WIDTH}"
             return False
-        self._truth = self.resources.get("truth")
-        self._health = self.resources.get("recording_health")
+        self._truth = self.resources.get("truth") if self.with_truth else None
+        self._health = self.resources.get("recording_health") if self.with_truth else None
         self._clock = self.resources["clock"]
         self._row = np.full(WIDTH, np.nan)
         self._truth_row = np.full(12, np.nan)
@@ -76,3 +78,11 @@ class Recorder(Component):
     @property
     def dropped(self) -> int:
         return self._ring.dropped
+
+
+class Tap(Recorder):
+    """The same row as the recorder, for a bridge (``resources["bridge_ring"]``), without truth."""
+
+    requires = ("clock", "bridge_ring")
+    ring_resource = "bridge_ring"
+    with_truth = False

@@ -89,3 +89,71 @@ class CartesianReference(Component):
 
     def update_hook(self) -> None:
         self._out.write(self.trajectory.pose(self._clock.now_s - self._t0))
+
+
+class ReferenceInbox:
+    """Hand-over of references planned off the loop to :class:`ExternalReference`.
+
+    The planner (e.g. the ROS 2 bridge's thread) builds a
+    :class:`~rehabpm.trajectories.SampledTrajectory` that starts from what the
+    loop follows (``active``) at a time a little ahead, checks it, and stores it
+    in ``pending`` (one attribute store: atomic under the GIL). The loop adopts
+    it if it is still ahead of the clock, else counts it ``late``. Nothing waits.
+    """
+
+    def __init__(self) -> None:
+        self.pending = None
+        self.active = None
+        """What the loop follows (set by the loop; the planner starts from it)."""
+        self.adopted = 0
+        self.late = 0
+
+
+class ExternalReferenceProperties(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    start_pose: Finite4 | None = None
+    """Where the reference holds until a command arrives; default: the robot's home pose."""
+
+
+class ExternalReference(Component):
+    """Outputs ``pose_ref(t)``: holds ``start_pose`` until references arrive in the inbox.
+
+    Every reference it adopts was planned from its own output and checked
+    (limits, singularities, joint speed and acceleration) before it reached the
+    inbox, and equals the previous one up to its start time: adopting it never
+    makes a step.
+    """
+
+    outputs = (pose_port("pose_ref", "reference pose (x, z, pitch, yaw)"),)
+    Properties = ExternalReferenceProperties
+    requires = ("clock", "robot", "reference_inbox")
+
+    def configure_hook(self) -> bool:
+        p = self.properties
+        geometry = self.resources["robot"].geometry
+        self.trajectory = Hold(p.start_pose if p.start_pose is not None else geometry.home_pose)
+        self._inbox: ReferenceInbox = self.resources["reference_inbox"]
+        self._inbox.active = self.trajectory
+        self._seen = None
+        self._attached = False
+        self._clock = self.resources["clock"]
+        self._out = self.output("pose_ref")
+        return True
+
+    def update_hook(self) -> None:
+        now = self._clock.now_s
+        inbox = self._inbox
+        pending = inbox.pending
+        if pending is not None and pending is not self._seen:
+            self._seen = pending
+            if now <= pending.start_s:
+                self.trajectory = pending
+                inbox.active = pending
+                inbox.adopted += 1
+                self._attached = True
+            else:
+                inbox.late += 1
+        if self._attached and now >= self.trajectory.start_s:
+            self.trajectory.previous = None  # what came before is past: let it go
+            self._attached = False
+        self._out.write(self.trajectory.pose(now))

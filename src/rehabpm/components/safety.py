@@ -94,6 +94,7 @@ class FaultCode(IntEnum):
     ENCODER_CARD = 17
     COMPONENT_FAULT = 18
     DRIVE_POWER_LOST = 19
+    REFERENCE_STALE = 20
 
 
 REACTIONS = {
@@ -116,6 +117,7 @@ REACTIONS = {
     FaultCode.ENCODER_CARD: Reaction.IMMEDIATE,
     FaultCode.COMPONENT_FAULT: Reaction.IMMEDIATE,
     FaultCode.DRIVE_POWER_LOST: Reaction.IMMEDIATE,
+    FaultCode.REFERENCE_STALE: Reaction.PROTECTIVE,
 }
 
 LOSES_HOMING = {
@@ -252,6 +254,10 @@ class SafetyProperties(BaseModel):
         0.12,
     ]
     u_max_v: Positive4 = [5.0, 5.0, 5.0, 5.0]
+    reference_timeout_s: Positive | None = None
+    """A reference that has not been renewed for this long is stale: protective stop.
+    ``None``: not checked (a reference computed in the loop is renewed every cycle).
+    Until then the loop holds the last reference (a distributed deployment sets it)."""
 
 
 class SafetyMonitor(Component):
@@ -375,6 +381,7 @@ class SafetyMonitor(Component):
         self._vref_prev: list[float] | None = None
         self._hold: list[float] | None = None
         self._stop_started = 0.0
+        self._ref_new_t = self._clock.now_s
         self._timers = {"standstill": 0.0}
         self._out_enable.write([True])
         self._out_mode.write([int(SafetyMode.RUN)])
@@ -412,8 +419,17 @@ class SafetyMonitor(Component):
         ref_ok = fr is not Freshness.NO_DATA and math.isfinite(sum(q_ref) + sum(pose_ref))
         if not ref_ok and fr is not Freshness.NO_DATA:
             self._fault(FaultCode.REFERENCE_NOT_FINITE, f"reference q_d {q_ref}, pose {pose_ref}")
-        elif ref_ok:
-            self._check_reference(q_ref, pose_ref, T, p)
+        elif ref_ok and fr is Freshness.NEW and now > self._ref_new_t:
+            # Judge each new reference sample once, over the time since the previous
+            # one: a held (not renewed) reference is not a stop of the reference.
+            self._check_reference(q_ref, pose_ref, now - self._ref_new_t, p)
+            self._ref_new_t = now
+        timeout = p.reference_timeout_s
+        if timeout is not None and now - self._ref_new_t > timeout:
+            self._fault(
+                FaultCode.REFERENCE_STALE,
+                f"no new reference for {now - self._ref_new_t:.3f} s (limit {timeout} s)",
+            )
         inputs = self._dio.read()
         if inputs.emergency_stop:
             self._fault(FaultCode.EMERGENCY_STOP, "emergency-stop input")

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import subprocess
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -110,8 +110,13 @@ class Run:
     graph: Any = None
 
 
+CARD_RESOURCES = ("encoder", "dac", "dio", "current_sense")
+"""Resources the twin provides; a deployment (or group) without components that need
+them runs without a twin (e.g. the reference process of a distributed deployment)."""
+
+
 def run_deployment(
-    path: str | Path,
+    path: str | Path | Deployment,
     *,
     duration_s: float,
     realtime: bool | None = None,
@@ -125,6 +130,7 @@ def run_deployment(
     homing=None,
     plant_hook: Callable[[Any, float], None] | None = None,
     context: dict | None = None,
+    attachments: Sequence[Any] = (),
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
@@ -133,20 +139,39 @@ def run_deployment(
     ``record`` (default: when ``out_dir`` is given) adds a
     :class:`~rehabpm.components.recorder.Recorder` wired as the file's
     ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``.
+    ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
+
+    ``attachments`` join the run from outside the loop (the ROS 2 bridge, the
+    transport of a distributed deployment): each has ``extras()`` (components
+    and connections), ``resources()``, ``start(executor)`` and ``stop() -> dict``,
+    whose result goes into the summary under its ``name``.
     """
     from rehabpm.twin import Twin
 
-    deployment = load_deployment(path)
+    deployment = path if isinstance(path, Deployment) else load_deployment(path)
     for name, values in (properties or {}).items():
         deployment = deployment.with_properties(name, values)
     robot = robot_of(deployment)
-    twin = Twin(robot, seed=seed) if twin is None else twin
+    extra_components, extra_connections = [], []
+    for attachment in attachments:
+        components, connections = attachment.extras()
+        extra_components.extend(components)
+        extra_connections.extend(connections)
+    if twin is None:
+        types = [deployment.registry[c.type] for c in deployment.spec.component]
+        types += [type(c) for c in extra_components]
+        needs_cards = any(set(cls.requires) & set(CARD_RESOURCES) for cls in types)
+        twin = Twin(robot, seed=seed) if needs_cards else None
     activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
     record = out_dir is not None if record is None else record
     recording = (
         _Recording(deployment, twin, robot, duration_s, activity_spec.period_s) if record else None
     )
-    graph = deployment.build(*(recording.extras() if recording else ((), ())))
+    if recording is not None:
+        components, connections = recording.extras()
+        extra_components.extend(components)
+        extra_connections.extend(connections)
+    graph = deployment.build(extra_components, extra_connections)
     if context is not None:
         context["graph"] = graph
     tracking = deployment.extra.get("tracking", {})
@@ -158,16 +183,20 @@ def run_deployment(
         homing = Homing()
         homing.confirm_park_pose()
     safety_log = SafetyLog()
-    resources = {
-        "robot": robot, "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio,
-        "current_sense": twin.current_sense, "homing": homing, "safety_log": safety_log,
-    }  # fmt: skip
+    resources: dict[str, Any] = {"robot": robot, "homing": homing, "safety_log": safety_log}
+    if twin is not None:
+        resources.update({
+            "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio,
+            "current_sense": twin.current_sense,
+        })  # fmt: skip
+    for attachment in attachments:
+        resources.update(attachment.resources())
     if recording is not None:
         resources.update(recording.resources())
         recording.safety_log = safety_log
     activity = activity_spec
     use_realtime = activity.executor == "realtime" if realtime is None else realtime
-    plant = twin if plant_hook is None else _HookedPlant(twin, plant_hook)
+    plant = twin if plant_hook is None or twin is None else _HookedPlant(twin, plant_hook)
     common = {"period_s": activity.period_s, "plant": plant, "resources": resources, "trace": trace}
     if use_realtime:
         executor = RealtimeExecutor(
@@ -179,11 +208,19 @@ def run_deployment(
         executor = LockstepExecutor(graph, **common)
     if recording is not None:
         recording.start(Path(out_dir) / "recording" if out_dir is not None else None)
+    started = []
+    attached: dict[str, Any] = {}
     try:
+        for attachment in attachments:
+            attachment.start(executor)
+            started.append(attachment)
         result = executor.run(duration_s, progress=progress)
     finally:
         recorded = recording.stop() if recording is not None else None
+        for attachment in reversed(started):
+            attached[attachment.name] = attachment.stop()
     summary = summarise(deployment, result, tracking, twin)
+    summary.update(attached)
     summary["fault_time_s"] = result.simulated_s if result.status == "fault" else None
     summary["safety"] = {
         "homing": homing.method,
@@ -235,6 +272,9 @@ def summarise(deployment: Deployment, result: RunResult, tracking: dict, twin) -
             "measured": tracking["measured"], "reference": tracking["reference"],
             **tracking_metrics(measured, reference),
         }  # fmt: skip
+    if twin is None:
+        summary["twin_final"] = None
+        return summary
     state = twin.state()
     summary["twin_final"] = {
         "brakes_engaged": state.brakes_engaged.tolist(),
@@ -280,7 +320,7 @@ class _Recording:
     def resources(self) -> dict:
         return {
             "recording_ring": self.ring,
-            "truth": self.twin.actuated_truth,
+            **({"truth": self.twin.actuated_truth} if self.twin is not None else {}),
             "recording_health": lambda: None if self.writer is None else self.writer.error_text,
         }
 

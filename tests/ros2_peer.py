@@ -1,0 +1,118 @@
+"""A separate process with its own DDS participant: what a ROS 2 node on this host would see.
+
+    python tests/ros2_peer.py --seconds S --out result.json [--domain N]
+        [--pose-command X Z PITCH YAW --at T] [--flood-hz HZ]
+
+Counts and stamps every message of the bridge's topics; keeps the CDR bytes
+(re-serialized from what arrived) of the first messages for the test to decode
+with the ``rosbags`` typestore; optionally sends one pose command at ``T`` s,
+or floods ``/pose_command`` at ``HZ`` with small moves around the home pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from rehabpm.bridges import ros2_msgs as msg
+from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
+from rehabpm.bridges.ros2 import PUBLISHED_TOPICS
+from rehabpm.bridges.recording import pose_quaternion
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seconds", type=float, required=True)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--domain", type=int, default=None)
+    parser.add_argument("--pose-command", type=float, nargs=4, default=None)
+    parser.add_argument("--at", type=float, default=1.0)
+    parser.add_argument("--flood-hz", type=float, default=0.0)
+    parser.add_argument("--home", type=float, nargs=4, default=[0.0, 0.635, 0.0, 0.0])
+    args = parser.parse_args()
+    dp = participant(NetworkOptions(domain_id=args.domain))
+    readers = {}
+    for topic, cls in PUBLISHED_TOPICS.items():
+        qos = ros2_qos(100)
+        if topic == "/robot_description":
+            from cyclonedds.core import Policy, Qos
+
+            qos = Qos(Policy.Reliability.Reliable(0), Policy.Durability.TransientLocal,
+                      Policy.History.KeepLast(1))  # fmt: skip
+        readers[topic] = DataReader(dp, Topic(dp, msg.dds_topic(topic), cls, qos=qos), qos=qos)
+    command = DataWriter(dp, Topic(dp, "rt/pose_command", msg.PoseStamped, qos=ros2_qos()),
+                         qos=ros2_qos())  # fmt: skip
+    result = {topic: {"count": 0, "stamps_ns": [], "first_cdr_hex": []} for topic in readers}
+    result["tf_frames"] = []
+    result["diagnostic_names"] = []
+    result["diagnostic_messages"] = []
+    result["joint_names"] = []
+    result["commands_sent"] = 0
+    sent = False
+    start = time.monotonic()
+    flood_period = 1.0 / args.flood_hz if args.flood_hz > 0 else None
+    next_flood = start
+    k = 0
+    while time.monotonic() - start < args.seconds:
+        now = time.monotonic() - start
+        if args.pose_command is not None and not sent and now >= args.at:
+            x, z, pitch, yaw = args.pose_command
+            _send(command, x, z, pitch, yaw)
+            result["commands_sent"] += 1
+            sent = True
+        if flood_period is not None:
+            while time.monotonic() >= next_flood:
+                h = args.home
+                _send(command, h[0] + 0.002 * math.sin(k * 1e-3), h[1], h[2], h[3])
+                result["commands_sent"] += 1
+                k += 1
+                next_flood += flood_period
+        for topic, reader in readers.items():
+            for sample in reader.take(N=256):
+                if not isinstance(sample, PUBLISHED_TOPICS[topic]):
+                    continue
+                entry = result[topic]
+                entry["count"] += 1
+                header = getattr(sample, "header", None)
+                if header is not None:
+                    entry["stamps_ns"].append(header.stamp.sec * 10**9 + header.stamp.nanosec)
+                if len(entry["first_cdr_hex"]) < 3:
+                    entry["first_cdr_hex"].append(sample.serialize().hex())
+                if topic == "/tf":
+                    for t in sample.transforms:
+                        pair = [t.header.frame_id, t.child_frame_id]
+                        if pair not in result["tf_frames"]:
+                            result["tf_frames"].append(pair)
+                if topic == "/joint_states" and not result["joint_names"]:
+                    result["joint_names"] = list(sample.name)
+                if topic == "/diagnostics":
+                    for status in sample.status:
+                        if status.name not in result["diagnostic_names"]:
+                            result["diagnostic_names"].append(status.name)
+                        if status.name == "rehabpm: command refused":
+                            result["diagnostic_messages"].append(status.message)
+                if topic == "/platform_pose":
+                    p = sample.pose.position
+                    result["last_pose"] = [p.x, p.y, p.z]
+        time.sleep(0.0005 if flood_period is not None and flood_period < 0.001 else 0.002)
+    with open(args.out, "w") as f:
+        json.dump(result, f)
+
+
+def _send(writer, x: float, z: float, pitch: float, yaw: float) -> None:
+    qx, qy, qz, qw = pose_quaternion(pitch, yaw)
+    writer.write(msg.PoseStamped(
+        header=msg.Header(frame_id="base"),
+        pose=msg.Pose(position=msg.Point(x=x, y=0.0, z=z),
+                      orientation=msg.Quaternion(x=qx, y=qy, z=qz, w=qw)),
+    ))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
