@@ -429,7 +429,8 @@ class SampledTrajectory:
     clock is past ``start_s`` (so chains of commands do not accumulate).
     """
 
-    __slots__ = ("_n", "end_s", "period_s", "poses", "previous", "source", "start_s")
+    __slots__ = ("_n", "based_on", "end_s", "period_s", "poses", "previous", "seq", "source",
+                 "start_s")  # fmt: skip
 
     def __init__(self, start_s: float, period_s: float, poses: np.ndarray, previous=None,
                  source: str = "") -> None:  # fmt: skip
@@ -447,6 +448,10 @@ class SampledTrajectory:
         self.end_s = self.start_s + (self._n - 1) * self.period_s
         self.previous = previous
         self.source = source
+        self.seq = 0
+        """Which command this is (set by whoever sends it); 0: none."""
+        self.based_on = 0
+        """The ``seq`` of the reference it was planned from (0: the initial hold)."""
 
     def pose(self, t_s: float) -> np.ndarray:
         u = (t_s - self.start_s) / self.period_s
@@ -640,17 +645,23 @@ def plan_joint_trajectory(
     q0, dq0 = first.q[0], (first.q[1] - first.q[0]) / 1e-4
     spline = CubicSpline(np.concatenate([[0.0], times]), np.vstack([q0, q_points]),
                          bc_type=((1, dq0), (1, np.zeros(4))))  # fmt: skip
-    sample_t = np.arange(0.0, times[-1] + 0.5 * period_s, period_s)
-    q = spline(sample_t)
+    # The forward kinematics every 10 ms (knots), a C2 spline of the poses between:
+    # the poses differ from forward() of the joint spline by far less than the
+    # encoder's resolution, at a tenth of the cost.
+    n_knots = max(math.ceil(times[-1] / 0.01), 2)
+    knot_t = np.linspace(0.0, times[-1], n_knots + 1)
+    q = spline(knot_t)
     if np.any(q < geometry.q_min_m) or np.any(q > geometry.q_max_m):
         raise TrajectoryError("joint trajectory: the spline between the points leaves the strokes")
     result = forward(geometry, q, guess=np.broadcast_to(p0, q.shape))
     if not np.all(result.converged):
         k = int(np.flatnonzero(~np.asarray(result.converged))[0])
         raise TrajectoryError(
-            f"joint trajectory: no pose for the joints at t = {sample_t[k]:.3f} s "
+            f"joint trajectory: no pose for the joints at t = {knot_t[k]:.3f} s "
             f"({np.round(q[k], 5).tolist()} m)"
         )
-    table = SampledTrajectory(start_s, period_s, result.pose, previous=current,
+    pose_spline = CubicSpline(knot_t, result.pose, bc_type=((1, v0), (1, np.zeros(4))))
+    sample_t = np.arange(0.0, times[-1] + 0.5 * period_s, period_s)
+    table = SampledTrajectory(start_s, period_s, pose_spline(sample_t), previous=current,
                               source="joint trajectory")  # fmt: skip
     return _checked(table, geometry, limits)

@@ -27,28 +27,55 @@ with the reason). Commands are read at most ``command_rate_hz`` (the newest
 wins: the readers keep one sample), so a flood of commands costs the loop
 nothing more than a slow stream.
 
-Nothing here runs on the real-time thread. A ``Tap`` component offers one row
-per cycle to a bounded :class:`~rehabpm.rt.handoff.SnapshotRing`; this
-bridge's thread drains it ``rate_hz`` times per second and publishes the
-newest row (drops of a full ring are counted). Stamps are wall-clock time (as
-ROS 2 tools expect): the executor's time plus the offset measured at start.
+Nothing here runs on the real-time thread, nor in its process: the bridge is
+a sidecar process (``python -m rehabpm.bridges.ros2``) that the run starts
+and stops. In the same process its Python work (kinematics of every state,
+serialization, DDS calls) held the GIL for milliseconds at a time and the
+loop's wake-up p99 went from about 0.2 ms to 3-4 ms (docs/ros2.md). The loop
+and the sidecar meet in shared memory (:mod:`rehabpm.rt.shm`):
+
+- a ``Tap`` component offers one row per cycle to a bounded
+  :class:`~rehabpm.rt.shm.SharedRing`; the sidecar drains it ``rate_hz`` times
+  per second and publishes the newest row (drops of a full ring are counted);
+- a status thread of the run writes the diagnostics' numbers (cycle
+  statistics, safety mode and events, component states) to a
+  :class:`~rehabpm.rt.shm.SharedBlock` ``diagnostics_rate_hz`` times a second;
+- planned commands go the other way in a block that
+  :class:`SharedReferenceInbox` reads for the ``ExternalReference`` component,
+  which acknowledges what it adopted in another block.
+
+Stamps are wall-clock time (as ROS 2 tools expect): the executor's time plus
+an offset the sidecar measures.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, latest_only_qos, participant, ros2_qos
-from rehabpm.rt.handoff import SnapshotRing
+from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 
-__all__ = ["COMMAND_TOPICS", "PUBLISHED_TOPICS", "Ros2Bridge", "Ros2Options"]
+__all__ = [
+    "COMMAND_TOPICS",
+    "PUBLISHED_TOPICS",
+    "Ros2Bridge",
+    "Ros2Options",
+    "SharedReferenceInbox",
+    "joint_waypoints",
+    "pose_of",
+]
 
 PUBLISHED_TOPICS = {
     "/joint_states": msg.JointState,
@@ -68,17 +95,95 @@ class Ros2Options:
     rate_hz: float = 50.0
     diagnostics_rate_hz: float = 1.0
     command_rate_hz: float = 20.0
-    command_lead_s: float = 0.05
+    command_lead_s: float = 0.1
     """How far ahead of the loop's clock a command takes over (it must arrive before)."""
+    startup_timeout_s: float = 30.0
+    """How long the run waits for the sidecar's DDS entities before it refuses to start."""
     network: NetworkOptions = field(default_factory=NetworkOptions)
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "diagnostics_rate_hz", "command_rate_hz", "command_lead_s"):
+        for name in ("rate_hz", "diagnostics_rate_hz", "command_rate_hz", "command_lead_s",
+                     "startup_timeout_s"):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ros2 options: {name} must be a positive number, got {value!r}")
         if self.rate_hz > 1000.0:
             raise ValueError(f"ros2 options: rate_hz {self.rate_hz} above 1000 Hz")
+
+
+READY, CLOSED = 1, 0
+"""Flag bits of the tap ring: the sidecar is ready (set by it); the run is over (set by the run)."""
+COMMAND_BYTES = 8 * (8 + 4 * 130_000)
+"""Room for a planned command: 130 s of poses at 1 kHz."""
+
+
+class SharedReferenceInbox:
+    """The :class:`~rehabpm.components.reference.ReferenceInbox` contract over shared memory.
+
+    ``pending`` turns a new command block (header ``seq, based_on, start_s,
+    period_s, n`` then ``n`` poses) into a
+    :class:`~rehabpm.trajectories.SampledTrajectory`; that allocation happens only
+    when a command arrives. A command planned from another reference than the
+    one the loop follows is never adopted (counted ``late``).
+    """
+
+    def __init__(self, commands: SharedBlock, acks: SharedBlock, hold) -> None:
+        self._commands = commands
+        self._acks = acks
+        self._active = hold
+        self._active_seq = 0
+        self._pending = None
+        self._adopted = 0
+        self._late = 0
+        self._write_acks()
+
+    def _write_acks(self) -> None:
+        self._acks.write(np.array([self._active_seq, self._adopted, self._late], dtype=np.int64))
+
+    @property
+    def pending(self):
+        raw = self._commands.read_new()
+        if raw is not None:
+            from rehabpm.trajectories import SampledTrajectory
+
+            values = np.frombuffer(raw, dtype=np.float64)
+            seq, based_on, start_s, period_s, n = values[:5]
+            table = SampledTrajectory(float(start_s), float(period_s),
+                                      values[8 : 8 + 4 * int(n)].reshape(int(n), 4),
+                                      previous=self._active)  # fmt: skip
+            table.seq, table.based_on = int(seq), int(based_on)
+            if table.based_on != self._active_seq:
+                table.start_s = -math.inf  # planned from another reference: never adopted
+            self._pending = table
+        return self._pending
+
+    @property
+    def active(self):
+        return self._active
+
+    @active.setter
+    def active(self, trajectory) -> None:
+        self._active = trajectory
+        self._active_seq = getattr(trajectory, "seq", 0)
+        self._write_acks()
+
+    @property
+    def adopted(self) -> int:
+        return self._adopted
+
+    @adopted.setter
+    def adopted(self, value: int) -> None:
+        self._adopted = value
+        self._write_acks()
+
+    @property
+    def late(self) -> int:
+        return self._late
+
+    @late.setter
+    def late(self, value: int) -> None:
+        self._late = value
+        self._write_acks()
 
 
 class Ros2Bridge:
@@ -88,29 +193,35 @@ class Ros2Bridge:
 
     def __init__(self, deployment, robot, options: Ros2Options | None = None) -> None:
         from rehabpm.components.recorder import SIGNALS, WIDTH, Tap
-        from rehabpm.components.reference import ReferenceInbox
         from rehabpm.rt import ConnectionSpec, DeploymentError
 
         self.options = options or Ros2Options()
+        self.options.network.resolved_domain()  # a bad ROS_DOMAIN_ID is refused before the run
         self.robot = robot
-        self.geometry = robot.geometry
         wiring = deployment.extra.get("recording")
         if not isinstance(wiring, dict) or set(wiring) != set(SIGNALS):
             raise DeploymentError(
                 f"{deployment.source}: --ros2 publishes the signals of [recording], which must "
                 f"map each of {list(SIGNALS)} to an output 'component.port' (got {wiring!r})"
             )
-        self.ring = SnapshotRing(1024, WIDTH)
+        self.width = WIDTH
         self.tap = Tap("ros2_tap")
         self.connections = [ConnectionSpec(src, f"ros2_tap.{sig}") for sig, src in wiring.items()]
-        self.inbox = ReferenceInbox()
-        self.counts = {topic: 0 for topic in PUBLISHED_TOPICS}
-        self.commands = {"received": 0, "accepted": 0, "refused": 0, "last_refusal": None}
-        self.forward_failures = 0
-        self.publish_late = 0
+        self.hold_pose = [float(v) for v in robot.geometry.home_pose]
+        for c in deployment.spec.component:
+            if c.type == "ExternalReference" and c.properties.get("start_pose") is not None:
+                self.hold_pose = [float(v) for v in c.properties["start_pose"]]
+        self.ring = SharedRing(new_name("tap"), 1024, WIDTH, create=True)
+        self.status = SharedBlock(new_name("status"), 1 << 16, create=True)
+        self.commands = SharedBlock(new_name("cmd"), COMMAND_BYTES, create=True)
+        self.acks = SharedBlock(new_name("ack"), 64, create=True)
+        from rehabpm.trajectories import Hold
+
+        self.inbox = SharedReferenceInbox(self.commands, self.acks, Hold(self.hold_pose))
+        self._process: subprocess.Popen | None = None
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error_text: str | None = None
+        self._status_thread: threading.Thread | None = None
+        self._workdir = Path(tempfile.mkdtemp(prefix="rehabpm_ros2_"))
 
     # -- the run's attachment protocol ------------------------------------------------------
 
@@ -121,116 +232,256 @@ class Ros2Bridge:
         return {"bridge_ring": self.ring, "reference_inbox": self.inbox}
 
     def start(self, executor) -> None:
+        from rehabpm.components.reference import ExternalReference
+
+        self.executor = executor
+        graph = executor.graph
+        accepts = any(isinstance(c, ExternalReference) for c in graph.order)
+        config = {
+            "robot": str(self.robot.source),
+            "options": {**asdict(self.options), "network": self.options.network.describe()},
+            "ring": self.ring.spec(), "status": self.status.spec(),
+            "commands": self.commands.spec(), "acks": self.acks.spec(),
+            "period_s": executor.period_s, "accepts_commands": accepts,
+            "hold_pose": self.hold_pose, "report": str(self._workdir / "report.json"),
+        }  # fmt: skip
+        config_path = self._workdir / "config.json"
+        config_path.write_text(json.dumps(config))
+        self._write_status()
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "rehabpm.bridges.ros2", str(config_path)],
+            stdout=subprocess.DEVNULL, stderr=open(self._workdir / "stderr.txt", "wb"),
+        )  # fmt: skip
+        deadline = time.monotonic() + self.options.startup_timeout_s
+        while not self.ring.flag(READY):
+            if self._process.poll() is not None or time.monotonic() > deadline:
+                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+                self._kill()
+                raise RuntimeError(f"the ROS 2 bridge did not start: {error or 'timeout'}")
+            time.sleep(0.02)
+        self._status_thread = threading.Thread(
+            target=self._status_loop, name="rehabpm-ros2-status", daemon=True
+        )
+        self._status_thread.start()
+
+    def stop(self) -> dict:
+        self._stop.set()
+        if self._status_thread is not None:
+            self._status_thread.join()
+        self._write_status(final=True)
+        self.ring.set_flag(CLOSED)
+        report: dict = {"error": None}
+        if self._process is not None:
+            try:
+                self._process.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                self._kill()
+                report["error"] = "the ROS 2 bridge did not stop within 15 s: killed"
+            path = self._workdir / "report.json"
+            if path.is_file():
+                killed = report["error"]
+                report = json.loads(path.read_text())
+                report["error"] = report.get("error") or killed
+            elif report["error"] is None:
+                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+                report["error"] = f"the ROS 2 bridge ended without a report: {error}"
+        report["rows_offered"] = self.ring.offered
+        report["rows_dropped"] = self.ring.dropped
+        report.setdefault("commands", {}).update(
+            {"adopted": self.inbox.adopted, "late": self.inbox.late}
+        )
+        for block in (self.ring, self.status, self.commands, self.acks):
+            block.close()
+        return report
+
+    def _kill(self) -> None:
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+            self._process.wait()
+
+    def _status_loop(self) -> None:
+        period = 1.0 / self.options.diagnostics_rate_hz
+        while not self._stop.wait(period):
+            self._write_status()
+
+    def _write_status(self, *, final: bool = False) -> None:
+        """The numbers of ``/diagnostics`` (off the loop: at most a few times a second)."""
+        executor = getattr(self, "executor", None)
+        status: dict[str, Any] = {"final": final}
+        if executor is not None:
+            stats = executor.statistics
+            if stats is not None:
+                n = min(stats.cycles, stats.capacity)
+                recent = stats.compute_ns[max(0, n - 1000) : n]
+                status["loop"] = {
+                    "cycles": stats.cycles, "overruns": stats.overruns,
+                    "max_consecutive_overruns": stats.max_consecutive_overruns,
+                    "compute_p99_last_1000_us": float(np.percentile(recent, 99)) / 1e3
+                    if recent.size else None,
+                    "compute_max_us": stats.max_compute_ns / 1e3,
+                    "period_s": executor.period_s, "clock_s": executor.clock.now_s,
+                }  # fmt: skip
+            from rehabpm.components.safety import SafetyMode, SafetyMonitor
+
+            for c in executor.graph.order:
+                if isinstance(c, SafetyMonitor) and hasattr(c, "mode"):
+                    status["safety_mode"] = SafetyMode(int(c.mode)).name
+            log = executor.resources.get("safety_log")
+            if log is not None:
+                status["events"] = [
+                    f"{e.time_s:.3f} s {e.code.name} ({e.reaction.name}): {e.message}"
+                    for e in list(log.events)[-20:]
+                ]
+            status["components"] = {c.name: c.state.name for c in executor.graph.order}
+        self.status.write(json.dumps(status).encode())
+
+
+# --------------------------------------------------------------------------- #
+# The sidecar process
+# --------------------------------------------------------------------------- #
+
+
+class _Sidecar:
+    def __init__(self, config: dict) -> None:
+        from rehabpm.bridges.urdf import build_urdf
+        from rehabpm.robot import Robot
+        from rehabpm.trajectories import Hold
+
+        self.config = config
+        options = dict(config["options"])
+        network = options.pop("network")
+        self.network = NetworkOptions(
+            domain_id=network["domain_id"], interface=network["interface"],
+            multicast=network["multicast"], peers=tuple(network["peers"]),
+        )  # fmt: skip
+        self.options = options
+        self.robot = Robot.load(config["robot"])
+        self.geometry = self.robot.geometry
+        self.period_s = float(config["period_s"])
+        self.accepts_commands = bool(config["accepts_commands"])
+        self.ring = SharedRing.attach(config["ring"])
+        self.status = SharedBlock.attach(config["status"])
+        self.commands = SharedBlock.attach(config["commands"])
+        self.acks = SharedBlock.attach(config["acks"])
+        self.urdf = build_urdf(self.robot)
+        self.counts = {topic: 0 for topic in PUBLISHED_TOPICS}
+        self.command_counts = {"received": 0, "accepted": 0, "refused": 0, "last_refusal": None}
+        self.forward_failures = 0
+        self.publish_late = 0
+        self.latencies_ns: list[int] = []
+        self.sent = {0: Hold(config["hold_pose"])}
+        self.last_sent = 0
+        self.acked = np.zeros(3, dtype=np.int64)  # active seq, adopted, late
+        self.late_seen = 0
+        self.clock_offset_s: float | None = None  # executor time - monotonic
+        self.wall_offset_ns = 0
+        self.last_status: dict = {}
+
+    def _writers(self) -> None:
         from cyclonedds.core import Policy, Qos
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
 
-        from rehabpm.bridges.urdf import build_urdf
-        from rehabpm.components.reference import ExternalReference
-        from rehabpm.components.safety import SafetyMonitor
-
-        self.executor = executor
-        self.clock = executor.clock
-        self.period_s = executor.period_s
-        graph = executor.graph
-        self.accepts_commands = any(isinstance(c, ExternalReference) for c in graph.order)
-        self.safety = next((c for c in graph.order if isinstance(c, SafetyMonitor)), None)
-        self.safety_log = executor.resources.get("safety_log")
-        dp = participant(self.options.network)
-        qos = ros2_qos()
+        dp = participant(self.network)
         self.writers = {}
         for topic, cls in PUBLISHED_TOPICS.items():
-            topic_qos = qos
+            qos = ros2_qos(100) if topic == "/tf" else ros2_qos()
             if topic == "/robot_description":
-                topic_qos = Qos(
+                qos = Qos(
                     Policy.Reliability.Reliable(0), Policy.Durability.TransientLocal,
                     Policy.History.KeepLast(1),
                     Policy.DataRepresentation(use_cdrv0_representation=True),
                 )  # fmt: skip
-            if topic == "/tf":
-                topic_qos = ros2_qos(100)  # tf2's listener profile
-            t = Topic(dp, msg.dds_topic(topic), cls, qos=topic_qos)
-            self.writers[topic] = DataWriter(dp, t, qos=topic_qos)
-        self.readers = {
-            topic: DataReader(
-                dp,
-                Topic(dp, msg.dds_topic(topic), cls, qos=latest_only_qos()),
-                qos=latest_only_qos(),
+            self.writers[topic] = DataWriter(
+                dp, Topic(dp, msg.dds_topic(topic), cls, qos=qos), qos=qos
             )
-            for topic, cls in COMMAND_TOPICS.items()
-        }
-        self.urdf = build_urdf(self.robot)
+        self.readers = {}
+        for topic, cls in COMMAND_TOPICS.items():
+            qos = latest_only_qos()
+            self.readers[topic] = DataReader(
+                dp, Topic(dp, msg.dds_topic(topic), cls, qos=qos), qos=qos
+            )
         self.writers["/robot_description"].write(msg.String(data=self.urdf))
         self.counts["/robot_description"] += 1
-        self._wall_offset_ns = time.time_ns() - round(self.clock.now_s * 1e9)
-        self._started_wall = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="rehabpm-ros2", daemon=True)
-        self._thread.start()
 
-    def stop(self) -> dict:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-        wall = max(time.monotonic() - self._started_wall, 1e-9) if self._thread else 0.0
-        return {
-            "error": self.error_text,
-            "network": self.options.network.describe(),
-            "rate_hz": self.options.rate_hz,
-            "published": dict(self.counts),
-            "joint_states_rate_hz": self.counts["/joint_states"] / wall if wall else 0.0,
-            "publish_late": self.publish_late,
-            "rows_offered": self.ring.offered,
-            "rows_dropped": self.ring.dropped,
-            "forward_failures": self.forward_failures,
-            "commands": {**self.commands, "adopted": self.inbox.adopted, "late": self.inbox.late,
-                         "accepted_by_deployment": self.accepts_commands},
-        }  # fmt: skip
-
-    # -- the bridge's thread ----------------------------------------------------------------
-
-    def _run(self) -> None:
-        period = 1.0 / self.options.rate_hz
-        diag_every = max(round(self.options.rate_hz / self.options.diagnostics_rate_hz), 1)
-        command_every = 1.0 / self.options.command_rate_hz
-        next_t = time.monotonic()
-        next_command = next_t
-        k = 0
+    def run(self) -> None:
+        error = None
         try:
-            while not self._stop.is_set():
-                now = time.monotonic()
-                if now < next_t:
-                    self._stop.wait(next_t - now)
-                    continue
+            self._writers()
+            self.ring.set_flag(READY)
+            self._loop()
+        except BaseException as exc:  # reported to the run
+            error = f"{type(exc).__name__}: {exc}"
+        report = {
+            "error": error,
+            "network": self.network.describe(),
+            "rate_hz": self.options["rate_hz"],
+            "published": self.counts,
+            "joint_states_rate_hz": self._rate(),
+            "publish_late": self.publish_late,
+            "forward_failures": self.forward_failures,
+            "latency_us": _percentiles(self.latencies_ns),
+            "commands": {**self.command_counts, "accepted_by_deployment": self.accepts_commands},
+        }
+        Path(self.config["report"]).write_text(json.dumps(report))
+        for block in (self.ring, self.status, self.commands, self.acks):
+            block.close()
+
+    def _rate(self) -> float:
+        span = getattr(self, "_span", None)
+        if span is None or span[1] <= span[0]:
+            return 0.0
+        return (self.counts["/joint_states"] - 1) / (span[1] - span[0])
+
+    def _loop(self) -> None:
+        period = 1.0 / self.options["rate_hz"]
+        diag_period = 1.0 / self.options["diagnostics_rate_hz"]
+        command_period = 1.0 / self.options["command_rate_hz"]
+        next_t = next_diag = next_command = time.monotonic()
+        while True:
+            closed = self.ring.flag(CLOSED)
+            now = time.monotonic()
+            if now >= next_t or closed:
                 rows = self.ring.drain()
                 if rows.shape[0]:
-                    self._publish_state(rows[-1])
-                if k % diag_every == 0:
-                    self._publish_diagnostics()
-                if now >= next_command:
-                    self._take_commands()
-                    next_command = now + command_every
-                k += 1
+                    self._publish_state(rows[-1], time.monotonic())
                 next_t += period
                 if time.monotonic() > next_t + period:
-                    # More than a period behind: count it, and keep the rate from now on.
-                    self.publish_late += 1
+                    self.publish_late += 1  # more than a period behind: keep the rate from now
                     next_t = time.monotonic()
-        except BaseException as exc:  # reported by stop(); the loop is not affected
-            self.error_text = f"{type(exc).__name__}: {exc}"
+            raw = self.status.read_new()
+            if raw is not None:
+                self.last_status = json.loads(raw)
+            if now >= next_diag or closed:
+                self._publish_diagnostics()
+                next_diag += diag_period
+            if now >= next_command and not closed:
+                self._take_commands()
+                next_command = now + command_period
+            if closed:
+                return
+            time.sleep(max(min(next_t, next_diag, next_command) - time.monotonic(), 0.0005))
+
+    def _exec_now(self) -> float:
+        return time.monotonic() + (self.clock_offset_s or 0.0)
 
     def _stamp(self, t_s: float) -> msg.Time:
-        return msg.time_from_ns(self._wall_offset_ns + round(t_s * 1e9))
+        return msg.time_from_ns(self.wall_offset_ns + round(t_s * 1e9))
 
-    def _publish_state(self, row: np.ndarray) -> None:
+    def _publish_state(self, row: np.ndarray, received: float) -> None:
         from rehabpm.bridges.recording import pose_quaternion
         from rehabpm.bridges.urdf import JOINT_NAMES, joint_positions, tf_transforms
         from rehabpm.components.recorder import column
         from rehabpm.kinematics import forward, pose_velocity
 
-        q = row[column("q")]
-        v = row[column("v")]
-        guess = row[column("pose_ref")]
+        t_row = float(row[0])
+        offset = t_row - received
+        # The newest row was taken at most a drain period ago: track the executor's clock.
+        if self.clock_offset_s is None or offset > self.clock_offset_s:
+            self.clock_offset_s = offset
+            self.wall_offset_ns = time.time_ns() - round((received + offset) * 1e9)
+        q, v, guess = row[column("q")], row[column("v")], row[column("pose_ref")]
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(guess))):
             return
         result = forward(self.geometry, q, guess=guess)
@@ -238,7 +489,7 @@ class Ros2Bridge:
             self.forward_failures += 1
             return
         pose = np.asarray(result.pose, dtype=float)
-        header = msg.Header(stamp=self._stamp(float(row[0])), frame_id=FRAME_ID)
+        header = msg.Header(stamp=self._stamp(t_row), frame_id=FRAME_ID)
         _, positions = joint_positions(self.geometry, pose)
         velocities = np.zeros_like(positions)
         if np.all(np.isfinite(v)):
@@ -253,106 +504,99 @@ class Ros2Bridge:
             header=header, name=list(JOINT_NAMES), position=positions.tolist(),
             velocity=velocities.tolist(),
         ))  # fmt: skip
-        self.counts["/joint_states"] += 1
         qx, qy, qz, qw = pose_quaternion(float(pose[2]), float(pose[3]))
         self.writers["/platform_pose"].write(msg.PoseStamped(header=header, pose=msg.Pose(
             position=msg.Point(x=float(pose[0]), y=0.0, z=float(pose[1])),
             orientation=msg.Quaternion(x=qx, y=qy, z=qz, w=qw),
         )))  # fmt: skip
-        self.counts["/platform_pose"] += 1
-        transforms = []
-        for parent, child, p, quat in tf_transforms(self.geometry, pose):
-            transforms.append(msg.TransformStamped(
+        transforms = [
+            msg.TransformStamped(
                 header=msg.Header(stamp=header.stamp, frame_id=parent), child_frame_id=child,
                 transform=msg.Transform(
                     translation=msg.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                    rotation=msg.Quaternion(x=float(quat[0]), y=float(quat[1]),
-                                            z=float(quat[2]), w=float(quat[3])),
+                    rotation=msg.Quaternion(x=float(r[0]), y=float(r[1]), z=float(r[2]),
+                                            w=float(r[3])),
                 ),
-            ))  # fmt: skip
+            )
+            for parent, child, p, r in tf_transforms(self.geometry, pose)
+        ]  # fmt: skip
         self.writers["/tf"].write(msg.TFMessage(transforms=transforms))
-        self.counts["/tf"] += 1
+        for topic in ("/joint_states", "/platform_pose", "/tf"):
+            self.counts[topic] += 1
+        done = time.monotonic()
+        # Latency of the bridge: from the loop's cycle to the last write of this state.
+        self.latencies_ns.append(round((done + self.clock_offset_s - t_row) * 1e9))
+        span = getattr(self, "_span", None)
+        self._span = (done, done) if span is None else (span[0], done)
 
     def diagnostics(self) -> list[msg.DiagnosticStatus]:
-        """The statuses published on ``/diagnostics`` (also used by the tests)."""
         kv = msg.KeyValue
-        statuses = []
-        stats = self.executor.statistics
+        status = self.last_status
         hardware = f"rehabpm_{self.robot.name}"
-        if stats is not None:
-            n = stats.cycles
-            recent = stats.compute_ns[
-                max(0, min(n, stats.capacity) - 1000) : min(n, stats.capacity)
-            ]
-            p99 = float(np.percentile(recent, 99)) / 1e3 if recent.size else float("nan")
-            level = msg.DIAGNOSTIC_OK if stats.overruns == 0 else msg.DIAGNOSTIC_WARN
-            statuses.append(msg.DiagnosticStatus(
-                level=level, name="rehabpm: control loop", hardware_id=hardware,
-                message=f"{n} cycles, {stats.overruns} overruns",
-                values=[kv("cycles", str(n)), kv("period_s", repr(self.period_s)),
-                        kv("overruns", str(stats.overruns)),
-                        kv("max_consecutive_overruns", str(stats.max_consecutive_overruns)),
-                        kv("compute_p99_last_1000_us", f"{p99:.1f}"),
-                        kv("compute_max_us", f"{stats.max_compute_ns / 1e3:.1f}"),
-                        kv("clock_s", f"{self.clock.now_s:.3f}")],
+        out = []
+        loop = status.get("loop")
+        if loop:
+            out.append(msg.DiagnosticStatus(
+                level=msg.DIAGNOSTIC_OK if loop["overruns"] == 0 else msg.DIAGNOSTIC_WARN,
+                name="rehabpm: control loop", hardware_id=hardware,
+                message=f"{loop['cycles']} cycles, {loop['overruns']} overruns",
+                values=[kv(k, json.dumps(v)) for k, v in loop.items()],
             ))  # fmt: skip
-        if self.safety is not None and hasattr(self.safety, "mode"):
-            from rehabpm.components.safety import SafetyMode
-
-            mode = SafetyMode(int(self.safety.mode))
-            events = self.safety_log.events if self.safety_log is not None else []
-            levels = {
-                SafetyMode.RUN: msg.DIAGNOSTIC_OK,
-                SafetyMode.PROTECTIVE_STOP: msg.DIAGNOSTIC_WARN,
-            }
-            level = levels.get(mode, msg.DIAGNOSTIC_ERROR)
-            last = events[-1] if events else None
-            statuses.append(msg.DiagnosticStatus(
+        mode = status.get("safety_mode")
+        if mode is not None:
+            events = status.get("events", [])
+            level = {"RUN": msg.DIAGNOSTIC_OK, "PROTECTIVE_STOP": msg.DIAGNOSTIC_WARN}.get(
+                mode, msg.DIAGNOSTIC_ERROR
+            )
+            out.append(msg.DiagnosticStatus(
                 level=level, name="rehabpm: safety", hardware_id=hardware,
-                message=mode.name if last is None else f"{mode.name}: {last.code.name}: "
-                                                       f"{last.message}",
-                values=[kv("mode", mode.name), kv("events", str(len(events))),
-                        *(kv(f"event{i}", f"{e.time_s:.3f} s {e.code.name} "
-                                          f"({e.reaction.name})") for i, e in enumerate(events))],
+                message=mode if not events else f"{mode}: {events[-1]}",
+                values=[kv("mode", mode), kv("events", str(len(events))),
+                        *(kv(f"event{i}", e) for i, e in enumerate(events))],
             ))  # fmt: skip
-        states = {c.name: c.state.name for c in self.executor.graph.order}
-        bad = [n for n, s in states.items() if s not in ("RUNNING", "STOPPED")]
-        statuses.append(msg.DiagnosticStatus(
-            level=msg.DIAGNOSTIC_ERROR if bad else msg.DIAGNOSTIC_OK,
-            name="rehabpm: components", hardware_id=hardware,
-            message="all running" if not bad else f"not running: {', '.join(bad)}",
-            values=[kv(n, s) for n, s in states.items()],
-        ))  # fmt: skip
-        refused = self.commands["last_refusal"]
-        statuses.append(msg.DiagnosticStatus(
+        components = status.get("components")
+        if components:
+            bad = [n for n, s in components.items() if s not in ("RUNNING", "STOPPED")]
+            out.append(msg.DiagnosticStatus(
+                level=msg.DIAGNOSTIC_ERROR if bad else msg.DIAGNOSTIC_OK,
+                name="rehabpm: components", hardware_id=hardware,
+                message="all running" if not bad else f"not running: {', '.join(bad)}",
+                values=[kv(n, s) for n, s in components.items()],
+            ))  # fmt: skip
+        c = self.command_counts
+        out.append(msg.DiagnosticStatus(
             level=msg.DIAGNOSTIC_WARN if self.ring.dropped else msg.DIAGNOSTIC_OK,
             name="rehabpm: ros2 bridge", hardware_id=hardware,
             message=f"{self.counts['/joint_states']} states published",
             values=[kv("rows_dropped", str(self.ring.dropped)),
                     kv("publish_late", str(self.publish_late)),
-                    kv("commands_received", str(self.commands["received"])),
-                    kv("commands_accepted", str(self.commands["accepted"])),
-                    kv("commands_refused", str(self.commands["refused"])),
-                    kv("commands_adopted", str(self.inbox.adopted)),
-                    kv("commands_late", str(self.inbox.late)),
-                    kv("last_refusal", refused or "")],
+                    *(kv(f"commands_{k}", str(c[k])) for k in ("received", "accepted", "refused")),
+                    kv("commands_adopted", str(int(self.acked[1]))),
+                    kv("commands_late", str(int(self.acked[2]))),
+                    kv("last_refusal", c["last_refusal"] or "")],
         ))  # fmt: skip
-        return statuses
+        return out
 
     def _publish_diagnostics(self, extra: list | None = None) -> None:
-        header = msg.Header(stamp=self._stamp(self.clock.now_s), frame_id="")
+        header = msg.Header(stamp=self._stamp(self._exec_now()), frame_id="")
         statuses = [*(extra or []), *self.diagnostics()]
         self.writers["/diagnostics"].write(msg.DiagnosticArray(header=header, status=statuses))
         self.counts["/diagnostics"] += 1
 
     # -- commands ---------------------------------------------------------------------------
 
+    def _read_acks(self) -> None:
+        raw = self.acks.read_new()
+        if raw is not None:
+            self.acked = np.frombuffer(raw, dtype=np.int64).copy()
+
     def _take_commands(self) -> None:
+        self._read_acks()
         for topic, reader in self.readers.items():
             samples = [s for s in reader.take(N=8) if isinstance(s, COMMAND_TOPICS[topic])]
             if not samples:
                 continue
-            self.commands["received"] += len(samples)
+            self.command_counts["received"] += len(samples)
             self._command(topic, samples[-1])
 
     def _command(self, topic: str, message: Any) -> None:
@@ -364,32 +608,54 @@ class Ros2Bridge:
                     "this deployment's reference is internal (no ExternalReference): "
                     "commands are not accepted"
                 )
-            start_s = self.clock.now_s + self.options.command_lead_s
-            current = self.inbox.active
+            if self.clock_offset_s is None:
+                raise ValueError("the loop's clock is not known yet (no state received)")
+            # Plan from what the loop follows: the last command if it was adopted (or is
+            # still in flight), else the one before.
+            active = int(self.acked[0])
+            if int(self.acked[2]) > self.late_seen:
+                self.late_seen = int(self.acked[2])
+                self.last_sent = active
+            base = self.last_sent
+            current = self.sent[base]
+            lead = self.options["command_lead_s"]
+            start_s = self._exec_now() + lead
             if topic == "/pose_command":
-                target = pose_of(message)
                 planned = plan_pose_command(
-                    self.geometry, current, start_s, target, period_s=self.period_s
+                    self.geometry, current, start_s, pose_of(message), period_s=self.period_s
                 )
             else:
                 times, q = joint_waypoints(message)
                 planned = plan_joint_trajectory(
                     self.geometry, current, start_s, times, q, period_s=self.period_s
                 )
-            if self.clock.now_s > start_s:
-                raise ValueError(
-                    f"planning took longer than command_lead_s = {self.options.command_lead_s} s"
-                )
-            self.inbox.pending = planned
-            self.commands["accepted"] += 1
+            if self._exec_now() > start_s - 0.25 * lead:
+                raise ValueError(f"planning took longer than command_lead_s = {lead} s")
+            seq = max(self.sent) + 1
+            header = np.array([seq, base, planned.start_s, planned.period_s,
+                               planned.poses.shape[0], 0, 0, 0], dtype=np.float64)  # fmt: skip
+            self.commands.write(np.concatenate([header, planned.poses.ravel()]))
+            planned.seq, planned.based_on = seq, base
+            self.sent = {k: t for k, t in self.sent.items() if k in (active, base)}
+            self.sent[seq] = planned
+            self.last_sent = seq
+            self.command_counts["accepted"] += 1
         except (ValueError, TrajectoryError) as exc:
-            self.commands["refused"] += 1
+            self.command_counts["refused"] += 1
             reason = f"{topic}: refused: {exc}"
-            self.commands["last_refusal"] = reason
+            self.command_counts["last_refusal"] = reason
             self._publish_diagnostics([msg.DiagnosticStatus(
                 level=msg.DIAGNOSTIC_WARN, name="rehabpm: command refused",
                 hardware_id=f"rehabpm_{self.robot.name}", message=reason,
             )])  # fmt: skip
+
+
+def _percentiles(samples_ns: list[int]) -> dict | None:
+    if not samples_ns:
+        return None
+    us = np.asarray(samples_ns, dtype=float) / 1e3
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+            "max": float(us.max()), "samples": int(us.size)}  # fmt: skip
 
 
 def pose_of(message: msg.PoseStamped) -> np.ndarray:
@@ -427,3 +693,13 @@ def joint_waypoints(message: msg.JointTrajectory) -> tuple[np.ndarray, np.ndarra
         times.append(d.sec + d.nanosec * 1e-9)
         q.append([point.positions[i] for i in order])
     return np.array(times), np.array(q)
+
+
+def main(argv: list[str]) -> None:
+    """The sidecar: ``python -m rehabpm.bridges.ros2 CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
+    config = json.loads(Path(argv[0]).read_text())
+    _Sidecar(config).run()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -191,6 +191,10 @@ def run_deployment(
         })  # fmt: skip
     for attachment in attachments:
         resources.update(attachment.resources())
+    if "reference_inbox" not in resources:
+        from rehabpm.components.reference import ReferenceInbox
+
+        resources["reference_inbox"] = ReferenceInbox()  # nobody sends: an ExternalReference holds
     if recording is not None:
         resources.update(recording.resources())
         recording.safety_log = safety_log
