@@ -22,8 +22,8 @@ from cyclonedds.topic import Topic
 
 from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
-from rehabpm.bridges.ros2 import PUBLISHED_TOPICS
 from rehabpm.bridges.recording import pose_quaternion
+from rehabpm.bridges.ros2 import PUBLISHED_TOPICS
 
 
 def main() -> None:
