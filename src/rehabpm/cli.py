@@ -553,6 +553,9 @@ def run(
         attachments = []
         source = deployment
         try:
+            if _is_distributed(deployment):
+                _launch_distributed(deployment, duration, out)
+                return
             if ros2:
                 from rehabpm.bridges.dds import NetworkOptions
                 from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
@@ -604,6 +607,82 @@ def run(
             _print_error(str(exc))
             raise typer.Exit(EXIT_ERROR) from None
         except ValueError as exc:
+            _print_error(str(exc))
+            raise typer.Exit(EXIT_ERROR) from None
+    _print_run_summary(result.summary, out)
+    if result.summary["status"] == "fault":
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+def _is_distributed(path: Path) -> bool:
+    import tomllib
+
+    try:
+        return "distributed" in tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False  # the loader reports what is wrong with the file
+
+
+def _launch_distributed(deployment: Path, duration: float, out: Path | None) -> None:
+    import tempfile
+
+    from rehabpm.experiments.distributed import launch
+
+    out_dir = out or Path(tempfile.mkdtemp(prefix="rehabpm_distributed_"))
+    _stderr.print(f"starting every group of {deployment} on this host; logs in {out_dir}")
+    result = launch(deployment, duration_s=duration, out_dir=out_dir)
+    failed = False
+    for group, summary in result["summaries"].items():
+        code = result["exit_codes"][group]
+        if summary is None:
+            _print_error(f"group {group!r} ended with code {code} and no summary; log:")
+            _stderr.print(result["logs"][group][-3000:])
+            failed = True
+            continue
+        _stdout.print(f"[bold]group {group}[/bold] (exit code {code})")
+        _print_run_summary(summary, out_dir / group)
+        failed = failed or summary["status"] == "fault"
+    if failed:
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+@app.command()
+def node(
+    deployment: Annotated[
+        Path, typer.Argument(metavar="DEPLOYMENT", help="A deployment with [distributed] groups.")
+    ],
+    group: Annotated[str, typer.Option("--group", help="Which group to run in this process.")],
+    duration: Annotated[float, typer.Option("--duration", help="Run time, s (wall).")] = 20.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", metavar="DIR", help="Write summary.json here.")
+    ] = None,
+    domain_id: Annotated[
+        int | None,
+        typer.Option("--domain-id", help="DDS domain. Default: ROS_DOMAIN_ID, else 0."),
+    ] = None,
+    interface: Annotated[
+        str, typer.Option("--interface", help="Network interface (default 'lo': this host).")
+    ] = "lo",
+    peers: Annotated[
+        list[str] | None, typer.Option("--peer", help="A unicast discovery peer (repeat).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
+) -> None:
+    """Run one group of a distributed deployment; the others run in their own processes."""
+    from rehabpm.bridges.dds import NetworkOptions
+    from rehabpm.experiments.distributed import run_node
+
+    errors = _deployment_errors()
+    with _errors_to_exit():
+        try:
+            network = NetworkOptions(
+                domain_id=domain_id, interface=interface,
+                peers=tuple(peers) if peers else ("127.0.0.1",),
+            )  # fmt: skip
+            result = run_node(
+                deployment, group, duration_s=duration, out_dir=out, network=network, seed=seed
+            )
+        except (*errors, ValueError, RuntimeError) as exc:
             _print_error(str(exc))
             raise typer.Exit(EXIT_ERROR) from None
     _print_run_summary(result.summary, out)

@@ -1,0 +1,682 @@
+"""Components distributed over processes (and hosts): cross-process connections as DDS topics.
+
+A deployment names its groups::
+
+    [distributed]
+    max_input_age_s = 0.1     # a remote input older than this: protective stop
+    input_delay_s = 0.01      # playout delay of remote samples (absorbs transport jitter)
+    startup_timeout_s = 30.0
+    [distributed.groups]
+    reference = ["reference", "ik"]
+    loop = ["encoders", "velocity", "safety", "pid", "actuators"]
+
+Each group runs in its own process (``rehabpm node DEPLOYMENT --group NAME``).
+A connection between groups becomes a DDS topic
+``rt/rehabpm/<deployment>/<component>/<port>`` of
+:class:`~rehabpm.bridges.ros2_msgs.PortSample` (the sender's executor time, a
+sequence number, the value). In the sending process a ``RemoteOutput`` takes
+the port's value every cycle; in the receiving one a ``RemoteInput`` named
+like the source component gives the same port, so the rest of the file
+(connections, ``[tracking]``, ``[recording]``) reads unchanged.
+
+Port semantics across processes:
+
+- **latest value, freshness**: the input is written (``NEW``) every cycle while
+  samples arrive, and not written (it *holds*, ``OLD``) when none is due.
+- **playout delay**: samples are replayed on the receiver's clock
+  ``input_delay_s`` behind the sender, interpolated between samples (float
+  ports; others take the newest due sample). The loop sees the sender's
+  signal, smooth, delayed by a constant instead of the transport's jitter.
+- **stale**: the receiving ``SafetyMonitor``'s ``reference_timeout_s`` is set
+  to ``max_input_age_s`` (unless the file sets it): an input that is not
+  renewed for that long makes the loop hold its last reference and then stop
+  (protective stop, latched).
+- A group whose sender ends normally announces it; the receiver then stops
+  normally too (brakes on) rather than by the stale-input protective stop.
+
+Cross-process connections must flow one way between groups (no cycle of
+groups): a receiving process starts when every remote input has its first
+sample, a sending one when every remote output has its readers.
+
+The DDS side runs in a sidecar process per group (``python -m
+rehabpm.bridges.distributed``), as for the ROS 2 bridge, and meets the loop
+in shared memory (:mod:`rehabpm.rt.shm`).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from rehabpm.bridges import ros2_msgs as msg
+from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
+from rehabpm.rt import Component, Deployment, DeploymentError, PortSpec
+from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+
+__all__ = [
+    "DistributedSpec",
+    "DistributedTransport",
+    "GroupPlan",
+    "RemotePort",
+    "group_deployment",
+    "plan_groups",
+    "topic_of",
+]
+
+READY, CLOSED, UPSTREAM_FINISHED, MATCHED = 1, 0, 2, 3
+"""Flag bits of a group's control ring."""
+HISTORY = 256
+"""Samples a remote input keeps for its playout."""
+
+
+class DistributedSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    groups: Annotated[dict[str, list[str]], Field(min_length=2)]
+    max_input_age_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
+    input_delay_s: Annotated[float, Field(ge=0.0, le=1.0)] = 0.01
+    startup_timeout_s: Annotated[float, Field(gt=0.0)] = 30.0
+    hosts: dict[str, str] = {}
+    """Optional: the host each group runs on (informative; DDS finds the peers)."""
+    activity: dict[str, dict[str, Any]] = {}
+    """Per group, fields of ``[activity]`` to override (e.g. its own ``cpu`` and ``priority``)."""
+
+
+@dataclass(frozen=True)
+class RemotePort:
+    """An output port whose value crosses from ``sender`` to ``receiver`` groups."""
+
+    component: str
+    port: str
+    spec: PortSpec
+    sender: str
+    receivers: tuple[str, ...]
+
+    @property
+    def key(self) -> str:
+        return f"{self.component}.{self.port}"
+
+
+@dataclass(frozen=True)
+class GroupPlan:
+    deployment: Deployment
+    spec: DistributedSpec
+    group_of: dict[str, str]
+    remote: tuple[RemotePort, ...]
+
+    def inputs_of(self, group: str) -> list[RemotePort]:
+        return [r for r in self.remote if group in r.receivers]
+
+    def outputs_of(self, group: str) -> list[RemotePort]:
+        return [r for r in self.remote if r.sender == group]
+
+
+def topic_of(deployment_name: str, remote: RemotePort) -> str:
+    return f"rt/rehabpm/{deployment_name}/{remote.component}/{remote.port}"
+
+
+def plan_groups(deployment: Deployment) -> GroupPlan:
+    """Check the ``[distributed]`` section and find the connections that cross groups."""
+    where = deployment.source or "deployment"
+    raw = deployment.extra.get("distributed")
+    if raw is None:
+        raise DeploymentError(f"{where}: no [distributed] section: not a distributed deployment")
+    try:
+        spec = DistributedSpec.model_validate(raw)
+    except ValidationError as exc:
+        details = "; ".join(
+            f"distributed.{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
+        )
+        raise DeploymentError(f"{where}: {details}") from None
+    names = [c.name for c in deployment.spec.component]
+    group_of: dict[str, str] = {}
+    problems = []
+    for group, members in spec.groups.items():
+        if not group.isidentifier():
+            problems.append(f"group name {group!r} must be an identifier")
+        for name in members:
+            if name not in names:
+                problems.append(f"group {group!r}: no component named {name!r}")
+            elif name in group_of:
+                problems.append(f"{name!r} is in groups {group_of[name]!r} and {group!r}")
+            else:
+                group_of[name] = group
+    missing = [n for n in names if n not in group_of]
+    unknown = sorted(set(spec.activity) - set(spec.groups))
+    if unknown:
+        problems.append(f"distributed.activity names groups that do not exist: {unknown}")
+    if missing:
+        problems.append(f"components in no group: {missing}")
+    if problems:
+        raise DeploymentError(f"{where}: [distributed]: " + "; ".join(problems))
+    graph = deployment.build()
+    remote: dict[str, dict] = {}
+    edges: set[tuple[str, str]] = set()
+    for c in deployment.connections:
+        src_comp, _, src_port = c.source.partition(".")
+        dst_comp = c.target.partition(".")[0]
+        a, b = group_of[src_comp], group_of[dst_comp]
+        if a == b:
+            continue
+        if c.kind != "latest":
+            problems.append(f"{c.source} -> {c.target}: only latest-value connections can cross")
+        edges.add((a, b))
+        entry = remote.setdefault(
+            c.source, {"sender": a, "receivers": set(), "c": src_comp, "p": src_port}
+        )
+        entry["receivers"].add(b)
+    if _has_cycle(edges):
+        problems.append(f"connections between groups must flow one way; they form a cycle {edges}")
+    if problems:
+        raise DeploymentError(f"{where}: [distributed]: " + "; ".join(problems))
+    ports = tuple(
+        RemotePort(
+            e["c"],
+            e["p"],
+            graph.by_name[e["c"]].output_ports[e["p"]].spec,
+            e["sender"],
+            tuple(sorted(e["receivers"])),
+        )
+        for e in remote.values()
+    )
+    return GroupPlan(deployment, spec, group_of, ports)
+
+
+def _has_cycle(edges: set[tuple[str, str]]) -> bool:
+    nodes = {n for e in edges for n in e}
+    seen: dict[str, int] = {}
+
+    def visit(n: str) -> bool:
+        seen[n] = 1
+        for a, b in edges:
+            if a == n and (seen.get(b) == 1 or (b not in seen and visit(b))):
+                return True
+        seen[n] = 2
+        return False
+
+    return any(n not in seen and visit(n) for n in nodes)
+
+
+# --------------------------------------------------------------------------- #
+# The proxies in the loop's process
+# --------------------------------------------------------------------------- #
+
+
+class RemoteProperties(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    ports: list[str]
+    delay_s: float = 0.01
+
+
+class _RemoteInputBase(Component):
+    """Gives the remote component's ports: samples replayed ``delay_s`` behind the sender."""
+
+    Properties = RemoteProperties
+    requires = ("clock", "remote_rings")
+
+    def configure_hook(self) -> bool:
+        rings = self.resources["remote_rings"]
+        self._clock = self.resources["clock"]
+        self._delay = self.properties.delay_s
+        self._ports = []
+        for spec in self.outputs:
+            ring = rings[f"{self.name}.{spec.name}"]
+            n = int(np.prod(spec.shape))
+            history = np.zeros((HISTORY, 2 + n))
+            self._ports.append(
+                [ring, self.output(spec.name), history, spec.dtype == "float64", n, 0, spec.shape]
+            )
+        self._offset: float | None = None
+        self._target_offset = 0.0
+        self._held = 0
+        return True
+
+    def update_hook(self) -> None:
+        now = self._clock.now_s
+        for entry in self._ports:
+            ring, out, history, interpolate, _, count, shape = entry
+            rows = ring.drain()
+            for row in rows:  # a few per cycle
+                history[count % HISTORY] = row
+                count += 1
+                lag = now - row[0]
+                if self._offset is None:
+                    self._offset = self._target_offset = lag
+                elif lag < self._target_offset:
+                    self._target_offset = lag
+            entry[5] = count
+            if count == 0 or self._offset is None:
+                continue
+            tau = now - self._offset - self._delay
+            newest = history[(count - 1) % HISTORY]
+            if tau > newest[0]:
+                self._held += 1  # nothing due yet: hold (the input stays OLD)
+                continue
+            k = count - 1
+            oldest = max(count - HISTORY, 0)
+            while k > oldest and history[k % HISTORY][0] > tau:
+                k -= 1
+            a = history[k % HISTORY]
+            if a[0] > tau or not interpolate or k == count - 1:
+                out.write(a[2:].reshape(shape))
+                continue
+            b = history[(k + 1) % HISTORY]
+            w = (tau - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
+            out.write((a[2:] + w * (b[2:] - a[2:])).reshape(shape))
+        if self._offset is not None and self._offset > self._target_offset:
+            # Follow a smaller transport latency slowly (0.5 % of the clock's rate): a
+            # jump would be a step in the reference.
+            step = 0.005 * self._clock.period_s
+            self._offset = max(self._offset - step, self._target_offset)
+
+
+class _RemoteOutputBase(Component):
+    """Sends its inputs' values every cycle (the sidecar publishes them)."""
+
+    Properties = RemoteProperties
+    requires = ("clock", "remote_rings")
+
+    def configure_hook(self) -> bool:
+        rings = self.resources["remote_rings"]
+        self._clock = self.resources["clock"]
+        self._ports = []
+        source = self.name.removesuffix("__send")
+        for spec in self.inputs:
+            n = int(np.prod(spec.shape))
+            self._ports.append(
+                (rings[f"{source}.{spec.name}"], self.input(spec.name), np.zeros(2 + n))
+            )
+        self._seq = 0
+        return True
+
+    def update_hook(self) -> None:
+        self._seq += 1
+        for ring, port, row in self._ports:
+            freshness, value = port.read()
+            if int(freshness) == 0:
+                continue
+            row[0] = self._clock.now_s
+            row[1] = self._seq
+            row[2:] = np.ravel(value)
+            ring.offer(row)
+
+
+def _remote_class(base: type, kind: str, component: str, specs: list[PortSpec]) -> type:
+    attrs: dict[str, Any] = {"__doc__": base.__doc__}
+    if kind == "input":
+        attrs["outputs"] = tuple(specs)
+    else:
+        attrs["inputs"] = tuple(
+            PortSpec(s.name, s.shape, s.dtype, s.unit, required=True, doc=s.doc) for s in specs
+        )
+    return type(f"Remote{kind.title()}_{component}", (base,), attrs)
+
+
+def group_deployment(plan: GroupPlan, group: str) -> Deployment:
+    """The deployment of one group: its components, proxies for what crosses, its connections."""
+    deployment = plan.deployment
+    if group not in plan.spec.groups:
+        raise DeploymentError(
+            f"{deployment.source}: no group {group!r} (groups: {sorted(plan.spec.groups)})"
+        )
+    members = set(plan.spec.groups[group])
+    registry = dict(deployment.registry)
+    raw_components = [c.model_dump() for c in deployment.spec.component if c.name in members]
+    inputs: dict[str, list[PortSpec]] = {}
+    outputs: dict[str, list[PortSpec]] = {}
+    for r in plan.inputs_of(group):
+        inputs.setdefault(r.component, []).append(r.spec)
+    for r in plan.outputs_of(group):
+        outputs.setdefault(r.component, []).append(r.spec)
+    for component, specs in inputs.items():
+        cls = _remote_class(_RemoteInputBase, "input", component, specs)
+        registry[cls.__name__] = cls
+        raw_components.append(
+            {
+                "name": component,
+                "type": cls.__name__,
+                "properties": {
+                    "ports": [s.name for s in specs],
+                    "delay_s": plan.spec.input_delay_s,
+                },
+            }
+        )
+    connections = []
+    for c in deployment.spec.connection:
+        src, dst = c.source.partition(".")[0], c.target.partition(".")[0]
+        if dst in members and (src in members or src in inputs):
+            connections.append(c.model_dump(by_alias=True))
+    for component, specs in outputs.items():
+        cls = _remote_class(_RemoteOutputBase, "output", component, specs)
+        registry[cls.__name__] = cls
+        raw_components.append(
+            {
+                "name": f"{component}__send",
+                "type": cls.__name__,
+                "properties": {"ports": [s.name for s in specs]},
+            }
+        )
+        for s in specs:
+            connections.append(
+                {"from": f"{component}.{s.name}", "to": f"{component}__send.{s.name}"}
+            )
+    if plan.inputs_of(group):
+        # A remote reference that is not renewed: hold, then protective stop.
+        for c in raw_components:
+            if c["type"] == "SafetyMonitor":
+                c["properties"].setdefault("reference_timeout_s", plan.spec.max_input_age_s)
+    available = {c["name"] for c in raw_components}
+    extra = {k: v for k, v in deployment.extra.items() if k != "distributed"}
+    for section in ("tracking", "recording"):
+        wiring = extra.get(section)
+        if isinstance(wiring, dict) and not all(
+            str(v).partition(".")[0] in available for v in wiring.values()
+        ):
+            extra.pop(section)
+    raw = {
+        "name": f"{deployment.name}.{group}",
+        "description": f"group {group!r} of {deployment.name}",
+        "activity": {
+            **deployment.activity.model_dump(),
+            **plan.spec.activity.get(group, {}),
+            "executor": "realtime",
+        },
+        "component": raw_components,
+        "connection": connections,
+        "trace": {"ports": [p for p in deployment.trace_ports if p.partition(".")[0] in available]},
+        **extra,
+    }
+    return Deployment.from_mapping(raw, registry, source=deployment.source)
+
+
+# --------------------------------------------------------------------------- #
+# The transport: the run's attachment and its sidecar
+# --------------------------------------------------------------------------- #
+
+
+class DistributedTransport:
+    """Attach one group's run to the others (``run_deployment(attachments=[...])``)."""
+
+    name = "distributed"
+
+    def __init__(self, plan: GroupPlan, group: str, network: NetworkOptions | None = None) -> None:
+        self.plan = plan
+        self.group = group
+        self.network = network or NetworkOptions()
+        self.network.resolved_domain()
+        self.rings: dict[str, SharedRing] = {}
+        self.inputs = plan.inputs_of(group)
+        self.outputs = plan.outputs_of(group)
+        for r in (*self.inputs, *self.outputs):
+            width = 2 + int(np.prod(r.spec.shape))
+            self.rings[r.key] = SharedRing(new_name("port"), 4096, width, create=True)
+        self.control = SharedRing(new_name("ctl"), 1, 1, create=True)
+        self.report_block = SharedBlock(new_name("rep"), 1 << 14, create=True)
+        self._workdir = Path(tempfile.mkdtemp(prefix="rehabpm_node_"))
+        self._process: subprocess.Popen | None = None
+        self._stop = threading.Event()
+        self._watch: threading.Thread | None = None
+        self.startup: dict[str, Any] = {}
+
+    def extras(self):
+        return [], []
+
+    def resources(self) -> dict:
+        return {"remote_rings": self.rings}
+
+    def start(self, executor) -> None:
+        self.executor = executor
+        spec = self.plan.spec
+        config = {
+            "deployment": self.plan.deployment.name,
+            "group": self.group,
+            "network": self.network.describe(),
+            "inputs": [
+                {
+                    "topic": topic_of(self.plan.deployment.name, r),
+                    "ring": self.rings[r.key].spec(),
+                    "sender": r.sender,
+                }
+                for r in self.inputs
+            ],
+            "outputs": [
+                {"topic": topic_of(self.plan.deployment.name, r), "ring": self.rings[r.key].spec()}
+                for r in self.outputs
+            ],
+            "control": self.control.spec(),
+            "report": self.report_block.spec(),
+            "upstream": sorted({r.sender for r in self.inputs}),
+        }
+        path = self._workdir / "config.json"
+        path.write_text(json.dumps(config))
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "rehabpm.bridges.distributed", str(path)],
+            stdout=subprocess.DEVNULL,
+            stderr=open(self._workdir / "stderr.txt", "wb"),
+        )
+        t0 = time.monotonic()
+        deadline = t0 + spec.startup_timeout_s
+        self._wait(lambda: self.control.flag(READY), deadline, "its DDS sidecar to start")
+        if self.outputs:
+            self._wait(
+                lambda: self.control.flag(MATCHED),
+                deadline,
+                "the groups that receive its outputs (start them)",
+            )
+        for r in self.inputs:
+            ring = self.rings[r.key]
+            self._wait(
+                lambda ring=ring: ring.pending > 0,
+                deadline,
+                f"the first sample of {r.key} from group {r.sender!r} (start it)",
+            )
+        self.startup = {"waited_s": time.monotonic() - t0}
+        self._watch = threading.Thread(
+            target=self._watch_upstream, name="rehabpm-node", daemon=True
+        )
+        self._watch.start()
+
+    def _wait(self, condition, deadline: float, what: str) -> None:
+        while not condition():
+            if self._process.poll() is not None:
+                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"group {self.group!r}: the DDS sidecar ended: {error}")
+            if time.monotonic() > deadline:
+                self._shutdown_sidecar()
+                raise RuntimeError(
+                    f"group {self.group!r}: waited {self.plan.spec.startup_timeout_s} s for {what}"
+                )
+            time.sleep(0.005)
+
+    def _watch_upstream(self) -> None:
+        # A sender that ended normally: end normally too (not a stale-input stop).
+        while not self._stop.wait(0.02):
+            if self.control.flag(UPSTREAM_FINISHED):
+                self.upstream_finished_at_s = self.executor.clock.now_s
+                self.executor.request_stop()
+                return
+
+    def _shutdown_sidecar(self) -> dict:
+        self.control.set_flag(CLOSED)
+        report: dict = {}
+        if self._process is not None:
+            try:
+                self._process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+                report["error"] = "the DDS sidecar did not stop within 10 s: killed"
+        raw = self.report_block.read_new()
+        if raw:
+            report = {**json.loads(raw), **report}
+        elif self._process is not None and self._process.returncode:
+            report["error"] = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+        return report
+
+    def stop(self) -> dict:
+        self._stop.set()
+        if self._watch is not None:
+            self._watch.join()
+        report = self._shutdown_sidecar()
+        report.update(
+            {
+                "group": self.group,
+                "network": self.network.describe(),
+                **self.startup,
+                "upstream_finished_at_s": getattr(self, "upstream_finished_at_s", None),
+                "ports": {
+                    k: {"offered": r.offered, "dropped": r.dropped} for k, r in self.rings.items()
+                },
+            }
+        )
+        for ring in (*self.rings.values(), self.control, self.report_block):
+            ring.close()
+        return report
+
+
+class _Sidecar:
+    def __init__(self, config: dict) -> None:
+        self.config = config
+        n = config["network"]
+        self.network = NetworkOptions(
+            domain_id=n["domain_id"],
+            interface=n["interface"],
+            multicast=n["multicast"],
+            peers=tuple(n["peers"]),
+        )
+        self.control = SharedRing.attach(config["control"])
+        self.report = SharedBlock.attach(config["report"])
+        self.inputs = [(i, SharedRing.attach(i["ring"])) for i in config["inputs"]]
+        self.outputs = [(o, SharedRing.attach(o["ring"])) for o in config["outputs"]]
+        self.received = [0] * len(self.inputs)
+        self.lost = [0] * len(self.inputs)
+        self.sent = [0] * len(self.outputs)
+        self.latency_ns: list[int] = []
+
+    def run(self) -> None:
+        from cyclonedds.core import Policy, Qos
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+
+        error = None
+        try:
+            dp = participant(self.network)
+            qos = ros2_qos(64)
+            writers = [
+                DataWriter(dp, Topic(dp, o["topic"], msg.PortSample, qos=qos), qos=qos)
+                for o, _ in self.outputs
+            ]
+            readers = [
+                DataReader(dp, Topic(dp, i["topic"], msg.PortSample, qos=qos), qos=qos)
+                for i, _ in self.inputs
+            ]
+            state_qos = Qos(
+                Policy.Reliability.Reliable(0),
+                Policy.Durability.TransientLocal,
+                Policy.History.KeepLast(8),
+            )
+            node_topic = Topic(
+                dp, f"rt/rehabpm/{self.config['deployment']}/nodes", msg.String, qos=state_qos
+            )
+            node_writer = DataWriter(dp, node_topic, qos=state_qos)
+            node_reader = DataReader(dp, node_topic, qos=state_qos)
+            self.control.set_flag(READY)
+            last_seq = [0] * len(self.inputs)
+            upstream = set(self.config["upstream"])
+            matched = not writers
+            while not self.control.flag(CLOSED):
+                busy = False
+                if not matched:
+                    matched = all(
+                        w.get_publication_matched_status().current_count > 0 for w in writers
+                    )
+                    if matched:
+                        self.control.set_flag(MATCHED)
+                for k, (_, ring) in enumerate(self.outputs):
+                    for row in ring.drain():
+                        sample = msg.PortSample(
+                            stamp=msg.time_from_ns(round(row[0] * 1e9)),
+                            sequence=int(row[1]),
+                            data=row[2:].tolist(),
+                        )
+                        writers[k].write(sample)
+                        self.sent[k] += 1
+                        busy = True
+                for k, reader in enumerate(readers):
+                    for sample in reader.take(N=64):
+                        if not isinstance(sample, msg.PortSample):
+                            continue
+                        if last_seq[k] and sample.sequence > last_seq[k] + 1:
+                            self.lost[k] += sample.sequence - last_seq[k] - 1
+                        last_seq[k] = sample.sequence
+                        t = sample.stamp.sec + sample.stamp.nanosec * 1e-9
+                        row = np.concatenate([[t, float(sample.sequence)], sample.data])
+                        self.inputs[k][1].offer(row)
+                        self.received[k] += 1
+                        busy = True
+                for sample in node_reader.take(N=8):
+                    if isinstance(sample, msg.String):
+                        state = json.loads(sample.data)
+                        if state.get("group") in upstream and state.get("state") == "finished":
+                            self.control.set_flag(UPSTREAM_FINISHED)
+                if not busy:
+                    time.sleep(0.0002)
+            # Drain what the loop wrote last, then say this group ended normally.
+            for k, (_, ring) in enumerate(self.outputs):
+                for row in ring.drain():
+                    writers[k].write(
+                        msg.PortSample(
+                            stamp=msg.time_from_ns(round(row[0] * 1e9)),
+                            sequence=int(row[1]),
+                            data=row[2:].tolist(),
+                        )
+                    )
+                    self.sent[k] += 1
+            node_writer.write(
+                msg.String(data=json.dumps({"group": self.config["group"], "state": "finished"}))
+            )
+            time.sleep(0.2)  # let reliable delivery finish before the participant goes
+        except BaseException as exc:
+            error = f"{type(exc).__name__}: {exc}"
+        self.report.write(
+            json.dumps(
+                {
+                    "error": error,
+                    "received": {
+                        i["topic"]: n for (i, _), n in zip(self.inputs, self.received, strict=True)
+                    },
+                    "lost": {
+                        i["topic"]: n for (i, _), n in zip(self.inputs, self.lost, strict=True)
+                    },
+                    "sent": {
+                        o["topic"]: n for (o, _), n in zip(self.outputs, self.sent, strict=True)
+                    },
+                }
+            ).encode()
+        )
+        for ring in (
+            self.control,
+            self.report,
+            *(r for _, r in self.inputs),
+            *(r for _, r in self.outputs),
+        ):
+            ring.close()
+
+
+def main(argv: list[str]) -> None:
+    """The sidecar of one group: ``python -m rehabpm.bridges.distributed CONFIG.json``."""
+    _Sidecar(json.loads(Path(argv[0]).read_text())).run()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
