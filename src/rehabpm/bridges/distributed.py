@@ -87,6 +87,9 @@ class DistributedSpec(BaseModel):
     startup_timeout_s: Annotated[float, Field(gt=0.0)] = 30.0
     hosts: dict[str, str] = {}
     """Optional: the host each group runs on (informative; DDS finds the peers)."""
+    transport_priority: Annotated[int, Field(ge=1, le=98)] | None = 60
+    """``SCHED_FIFO`` priority of each group's DDS sidecar (below the loops'): the
+    transport is on the control path. ``None``: an ordinary process."""
     activity: dict[str, dict[str, Any]] = {}
     """Per group, fields of ``[activity]`` to override (e.g. its own ``cpu`` and ``priority``)."""
 
@@ -237,7 +240,10 @@ class _RemoteInputBase(Component):
             )
         self._offset: float | None = None
         self._target_offset = 0.0
-        self._held = 0
+        self.held_cycles = 0
+        """Cycles in which nothing was due (the input held its value)."""
+        self.longest_hold_s = 0.0
+        self._hold_started: float | None = None
         return True
 
     def update_hook(self) -> None:
@@ -245,28 +251,42 @@ class _RemoteInputBase(Component):
         for entry in self._ports:
             ring, out, history, interpolate, _, count, shape = entry
             rows = ring.drain()
-            for row in rows:  # a few per cycle
-                history[count % HISTORY] = row
-                count += 1
-                lag = now - row[0]
+            if rows.shape[0]:
+                for row in rows:  # one or a few per cycle
+                    history[count % HISTORY] = row
+                    count += 1
+                entry[5] = count
+                # The newest sample of a batch is the one that waited least: the transport's
+                # latency plus the difference of the two executors' start times.
+                lag = now - float(rows[-1, 0])
                 if self._offset is None:
                     self._offset = self._target_offset = lag
                 elif lag < self._target_offset:
                     self._target_offset = lag
-            entry[5] = count
-            if count == 0 or self._offset is None:
+            if count == 0:
                 continue
             tau = now - self._offset - self._delay
-            newest = history[(count - 1) % HISTORY]
-            if tau > newest[0]:
-                self._held += 1  # nothing due yet: hold (the input stays OLD)
+            if tau > history[(count - 1) % HISTORY][0]:
+                # Nothing due yet: hold (the input is not renewed).
+                self.held_cycles += 1
+                if self._hold_started is None:
+                    self._hold_started = now
                 continue
+            if self._hold_started is not None:
+                self.longest_hold_s = max(self.longest_hold_s, now - self._hold_started)
+                self._hold_started = None
             k = count - 1
             oldest = max(count - HISTORY, 0)
             while k > oldest and history[k % HISTORY][0] > tau:
                 k -= 1
             a = history[k % HISTORY]
-            if a[0] > tau or not interpolate or k == count - 1:
+            if a[0] > tau:
+                # Before every sample kept: the sender's first sample (it starts at rest)
+                # while waiting for the playout to reach it; otherwise hold.
+                if oldest == 0:
+                    out.write(a[2:].reshape(shape))
+                continue
+            if not interpolate or k == count - 1:
                 out.write(a[2:].reshape(shape))
                 continue
             b = history[(k + 1) % HISTORY]
@@ -455,6 +475,7 @@ class DistributedTransport:
             "control": self.control.spec(),
             "report": self.report_block.spec(),
             "upstream": sorted({r.sender for r in self.inputs}),
+            "priority": spec.transport_priority,
         }
         path = self._workdir / "config.json"
         path.write_text(json.dumps(config))
@@ -536,6 +557,15 @@ class DistributedTransport:
                 "ports": {
                     k: {"offered": r.offered, "dropped": r.dropped} for k, r in self.rings.items()
                 },
+                "playout": {
+                    c.name: {
+                        "held_cycles": c.held_cycles,
+                        "longest_hold_s": c.longest_hold_s,
+                        "delay_s": self.plan.spec.input_delay_s,
+                    }
+                    for c in self.executor.graph.order
+                    if isinstance(c, _RemoteInputBase)
+                },
             }
         )
         for ring in (*self.rings.values(), self.control, self.report_block):
@@ -569,6 +599,16 @@ class _Sidecar:
         from cyclonedds.topic import Topic
 
         error = None
+        self.realtime = "not asked"
+        priority = self.config.get("priority")
+        if priority is not None:
+            import os
+
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+                self.realtime = f"SCHED_FIFO {priority}"
+            except (OSError, AttributeError) as exc:
+                self.realtime = f"not taken: {exc}"
         try:
             dp = participant(self.network)
             qos = ros2_qos(64)
@@ -630,7 +670,7 @@ class _Sidecar:
                         if state.get("group") in upstream and state.get("state") == "finished":
                             self.control.set_flag(UPSTREAM_FINISHED)
                 if not busy:
-                    time.sleep(0.0002)
+                    time.sleep(0.0003)
             # Drain what the loop wrote last, then say this group ended normally.
             for k, (_, ring) in enumerate(self.outputs):
                 for row in ring.drain():
@@ -652,6 +692,7 @@ class _Sidecar:
             json.dumps(
                 {
                     "error": error,
+                    "sidecar_scheduling": self.realtime,
                     "received": {
                         i["topic"]: n for (i, _), n in zip(self.inputs, self.received, strict=True)
                     },

@@ -537,7 +537,9 @@ class SafetyMonitor(Component):
                     FaultCode.REFERENCE_VELOCITY_LIMIT,
                     f"reference speed of q[{k}] {abs(vref[k]):.4f} m/s > {lim.vref_max[k]} m/s",
                 )
-            if vref_prev is not None:
+            if vref_prev is not None and T < 1.5 * self._clock.period_s:
+                # (After a held reference the speed is checked over the gap; an
+                # acceleration across a gap is not defined, so it is not judged.)
                 aref = (vref[k] - vref_prev[k]) / T
                 if abs(aref) > lim.aref_max[k]:
                     self._fault(
