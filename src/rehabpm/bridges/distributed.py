@@ -298,6 +298,11 @@ class _RemoteInputBase(Component):
             step = 0.005 * self._clock.period_s
             self._offset = max(self._offset - step, self._target_offset)
 
+    def longest_hold(self, now_s: float) -> float:
+        """The longest time the input held, counting a hold still going on at ``now_s``."""
+        ongoing = now_s - self._hold_started if self._hold_started is not None else 0.0
+        return max(self.longest_hold_s, ongoing)
+
 
 class _RemoteOutputBase(Component):
     """Sends its inputs' values every cycle (the sidecar publishes them)."""
@@ -560,7 +565,7 @@ class DistributedTransport:
                 "playout": {
                     c.name: {
                         "held_cycles": c.held_cycles,
-                        "longest_hold_s": c.longest_hold_s,
+                        "longest_hold_s": c.longest_hold(self.executor.clock.now_s),
                         "delay_s": self.plan.spec.input_delay_s,
                     }
                     for c in self.executor.graph.order
