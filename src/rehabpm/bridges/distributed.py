@@ -484,10 +484,11 @@ class DistributedTransport:
         }
         path = self._workdir / "config.json"
         path.write_text(json.dumps(config))
+        self._stderr = open(self._workdir / "stderr.txt", "wb")  # closed at stop
         self._process = subprocess.Popen(
             [sys.executable, "-m", "rehabpm.bridges.distributed", str(path)],
             stdout=subprocess.DEVNULL,
-            stderr=open(self._workdir / "stderr.txt", "wb"),
+            stderr=self._stderr,
         )
         t0 = time.monotonic()
         deadline = t0 + spec.startup_timeout_s
@@ -515,9 +516,12 @@ class DistributedTransport:
         while not condition():
             if self._process.poll() is not None:
                 error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+                self._shutdown_sidecar()
+                self._close_rings()
                 raise RuntimeError(f"group {self.group!r}: the DDS sidecar ended: {error}")
             if time.monotonic() > deadline:
                 self._shutdown_sidecar()
+                self._close_rings()
                 raise RuntimeError(
                     f"group {self.group!r}: waited {self.plan.spec.startup_timeout_s} s for {what}"
                 )
@@ -546,6 +550,12 @@ class DistributedTransport:
             report = {**json.loads(raw), **report}
         elif self._process is not None and self._process.returncode:
             report["error"] = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
+        stderr = getattr(self, "_stderr", None)
+        if stderr is not None and not stderr.closed:
+            stderr.close()
+        import shutil
+
+        shutil.rmtree(self._workdir, ignore_errors=True)
         return report
 
     def stop(self) -> dict:
@@ -573,9 +583,12 @@ class DistributedTransport:
                 },
             }
         )
+        self._close_rings()
+        return report
+
+    def _close_rings(self) -> None:
         for ring in (*self.rings.values(), self.control, self.report_block):
             ring.close()
-        return report
 
 
 class _Sidecar:

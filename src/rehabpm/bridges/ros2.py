@@ -248,15 +248,19 @@ class Ros2Bridge:
         config_path = self._workdir / "config.json"
         config_path.write_text(json.dumps(config))
         self._write_status()
+        self._stderr = open(self._workdir / "stderr.txt", "wb")  # closed at stop
         self._process = subprocess.Popen(
             [sys.executable, "-m", "rehabpm.bridges.ros2", str(config_path)],
-            stdout=subprocess.DEVNULL, stderr=open(self._workdir / "stderr.txt", "wb"),
+            stdout=subprocess.DEVNULL, stderr=self._stderr,
         )  # fmt: skip
         deadline = time.monotonic() + self.options.startup_timeout_s
         while not self.ring.flag(READY):
             if self._process.poll() is not None or time.monotonic() > deadline:
+                self._stderr.flush()
                 error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
                 self._kill()
+                for block in (self.ring, self.status, self.commands, self.acks):
+                    block.close()
                 raise RuntimeError(f"the ROS 2 bridge did not start: {error or 'timeout'}")
             time.sleep(0.02)
         self._status_thread = threading.Thread(
@@ -292,14 +296,29 @@ class Ros2Bridge:
         )
         for block in (self.ring, self.status, self.commands, self.acks):
             block.close()
+        self._cleanup()
         return report
 
     def _kill(self) -> None:
         if self._process is not None and self._process.poll() is None:
             self._process.kill()
             self._process.wait()
+        self._cleanup()
+
+    def _cleanup(self) -> None:
+        import shutil
+
+        stderr = getattr(self, "_stderr", None)
+        if stderr is not None and not stderr.closed:
+            stderr.close()
+        if self._process is None or self._process.poll() is not None:
+            shutil.rmtree(self._workdir, ignore_errors=True)
 
     def _status_loop(self) -> None:
+        # First the clock's epoch, as soon as the loop has started (the sidecar stamps with it).
+        while self.executor.clock.monotonic_epoch_ns is None and not self._stop.wait(0.005):
+            pass
+        self._write_status()
         period = 1.0 / self.options.diagnostics_rate_hz
         while not self._stop.wait(period):
             self._write_status()
@@ -309,6 +328,7 @@ class Ros2Bridge:
         executor = getattr(self, "executor", None)
         status: dict[str, Any] = {"final": final}
         if executor is not None:
+            status["monotonic_epoch_ns"] = executor.clock.monotonic_epoch_ns
             stats = executor.statistics
             if stats is not None:
                 n = min(stats.cycles, stats.capacity)
@@ -373,9 +393,10 @@ class _Sidecar:
         self.last_sent = 0
         self.acked = np.zeros(3, dtype=np.int64)  # active seq, adopted, late
         self.late_seen = 0
-        self.clock_offset_s: float | None = None  # executor time - monotonic
-        self.wall_offset_ns = 0
+        self.epoch_ns: int | None = None  # CLOCK_MONOTONIC at the executor's time 0
+        self.wall_minus_monotonic_ns = time.time_ns() - time.monotonic_ns()
         self.last_status: dict = {}
+        self._last_row_s = -math.inf
 
     def _writers(self) -> None:
         from cyclonedds.core import Policy, Qos
@@ -405,10 +426,24 @@ class _Sidecar:
         self.writers["/robot_description"].write(msg.String(data=self.urdf))
         self.counts["/robot_description"] += 1
 
+    def _warm_up(self) -> None:
+        """Plan one command of each kind before the run: the first call imports and
+        compiles (about 0.4 s), which would otherwise stall publishing mid-run."""
+        from rehabpm.kinematics import inverse
+        from rehabpm.trajectories import plan_joint_trajectory, plan_pose_command
+
+        hold = self.sent[0]
+        home = np.asarray(hold.pose(0.0))
+        plan_pose_command(self.geometry, hold, 1.0, home, period_s=self.period_s)
+        q = inverse(self.geometry, home)
+        plan_joint_trajectory(self.geometry, hold, 1.0, [0.5], [q], period_s=self.period_s)
+
     def run(self) -> None:
         error = None
         try:
             self._writers()
+            if self.accepts_commands:
+                self._warm_up()
             self.ring.set_flag(READY)
             self._loop()
         except BaseException as exc:  # reported to the run
@@ -447,12 +482,15 @@ class _Sidecar:
                 if rows.shape[0]:
                     self._publish_state(rows[-1], time.monotonic())
                 next_t += period
-                if time.monotonic() > next_t + period:
-                    self.publish_late += 1  # more than a period behind: keep the rate from now
+                if time.monotonic() > next_t + 5 * period:
+                    # Far behind (the machine stalled us): give up those slots, count them.
+                    self.publish_late += 1
                     next_t = time.monotonic()
             raw = self.status.read_new()
             if raw is not None:
                 self.last_status = json.loads(raw)
+                if self.last_status.get("monotonic_epoch_ns") is not None:
+                    self.epoch_ns = int(self.last_status["monotonic_epoch_ns"])
             if now >= next_diag or closed:
                 self._publish_diagnostics()
                 next_diag += diag_period
@@ -464,10 +502,13 @@ class _Sidecar:
             time.sleep(max(min(next_t, next_diag, next_command) - time.monotonic(), 0.0005))
 
     def _exec_now(self) -> float:
-        return time.monotonic() + (self.clock_offset_s or 0.0)
+        """The loop's executor time now (its clock is CLOCK_MONOTONIC from an epoch)."""
+        return (time.monotonic_ns() - (self.epoch_ns or 0)) / 1e9
 
     def _stamp(self, t_s: float) -> msg.Time:
-        return msg.time_from_ns(self.wall_offset_ns + round(t_s * 1e9))
+        return msg.time_from_ns(
+            self.wall_minus_monotonic_ns + (self.epoch_ns or 0) + round(t_s * 1e9)
+        )
 
     def _publish_state(self, row: np.ndarray, received: float) -> None:
         from rehabpm.bridges.recording import pose_quaternion
@@ -476,11 +517,9 @@ class _Sidecar:
         from rehabpm.kinematics import forward, pose_velocity
 
         t_row = float(row[0])
-        offset = t_row - received
-        # The newest row was taken at most a drain period ago: track the executor's clock.
-        if self.clock_offset_s is None or offset > self.clock_offset_s:
-            self.clock_offset_s = offset
-            self.wall_offset_ns = time.time_ns() - round((received + offset) * 1e9)
+        if t_row <= self._last_row_s or self.epoch_ns is None:
+            return  # nothing new (catching up), or the loop's clock is not known yet
+        self._last_row_s = t_row
         q, v, guess = row[column("q")], row[column("v")], row[column("pose_ref")]
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(guess))):
             return
@@ -525,7 +564,7 @@ class _Sidecar:
             self.counts[topic] += 1
         done = time.monotonic()
         # Latency of the bridge: from the loop's cycle to the last write of this state.
-        self.latencies_ns.append(round((done + self.clock_offset_s - t_row) * 1e9))
+        self.latencies_ns.append(round((self._exec_now() - t_row) * 1e9))
         span = getattr(self, "_span", None)
         self._span = (done, done) if span is None else (span[0], done)
 
@@ -608,8 +647,8 @@ class _Sidecar:
                     "this deployment's reference is internal (no ExternalReference): "
                     "commands are not accepted"
                 )
-            if self.clock_offset_s is None:
-                raise ValueError("the loop's clock is not known yet (no state received)")
+            if self.epoch_ns is None:
+                raise ValueError("the loop's clock is not known yet (it has not started)")
             # Plan from what the loop follows: the last command if it was adopted (or is
             # still in flight), else the one before.
             active = int(self.acked[0])

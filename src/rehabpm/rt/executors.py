@@ -74,12 +74,14 @@ class OverrunPolicy(Enum):
 class Clock:
     """The executor's time, a resource components read (``resources["clock"]``)."""
 
-    __slots__ = ("cycle", "now_s", "period_s")
+    __slots__ = ("cycle", "monotonic_epoch_ns", "now_s", "period_s")
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s
         self.now_s = 0.0
         self.cycle = 0
+        self.monotonic_epoch_ns: int | None = None
+        """Real time only: ``CLOCK_MONOTONIC`` (ns) at ``now_s = 0``, for other processes."""
 
 
 @dataclass
@@ -375,6 +377,7 @@ class RealtimeExecutor(Executor):
         now = time.monotonic_ns
         perf = time.perf_counter_ns
         start = now() + period_ns
+        self.clock.monotonic_epoch_ns = start - period_ns
         status = "completed"
         k = 0
         deadline = start

@@ -161,7 +161,9 @@ class SharedRing:
         return int(self._header[_HEAD]) + int(self._header[_DROPPED])
 
     def close(self) -> None:
-        """Unmap; the creator also removes the segment."""
+        """Unmap; the creator also removes the segment. Closing twice does nothing."""
+        if self._header is None:
+            return
         self._header = self._rows = None  # drop the views before closing the mapping
         self._shm.close()
         if self._owner:
@@ -223,6 +225,9 @@ class SharedBlock:
         return int(self._seq[0])
 
     def close(self) -> None:
+        """Unmap; the creator also removes the segment. Closing twice does nothing."""
+        if self._seq is None:
+            return
         self._seq = self._data = None
         self._shm.close()
         if self._owner:

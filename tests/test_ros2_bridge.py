@@ -1,0 +1,199 @@
+"""The robot on ROS 2 over DDS, seen from another process on this host (loopback only).
+
+One real-time run of ``deployments/paper_pid_ros2.toml`` with the bridge,
+while ``tests/ros2_peer.py`` (its own process and DDS participant, as a ROS 2
+node would have) listens to every topic and sends commands: one pose, one
+with a y, one with a roll, one joint trajectory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rehabpm.bridges.recording import pose_quaternion
+from rehabpm.bridges.urdf import build_urdf
+from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
+from rehabpm.kinematics import forward, inverse
+
+REPO = Path(__file__).resolve().parents[1]
+ROS2_DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"
+PEER = REPO / "tests" / "ros2_peer.py"
+RATE_HZ = 50.0
+TARGET = (0.01, 0.65, 0.03, 0.02)
+JOINT_STEP = np.array([0.002, 0.002, 0.002, 0.0015])
+
+
+def _peer(out: Path, seconds: float, commands: list[dict], *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, str(PEER), "--seconds", str(seconds), "--out", str(out),
+         "--commands", json.dumps(commands), *extra],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+
+
+def _run_with_bridge(path: Path, duration_s: float, options=None):
+    from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
+
+    deployment = load_deployment(path)
+    bridge = Ros2Bridge(deployment, robot_of(deployment), options or Ros2Options(rate_hz=RATE_HZ))
+    run = run_deployment(
+        deployment, duration_s=duration_s, realtime=True, attachments=[bridge], record=False
+    )
+    return run
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ros2") / "peer.json"
+    robot = load_deployment(ROS2_DEPLOYMENT)
+    geometry = robot_of(robot).geometry
+    q_target = inverse(geometry, np.array(TARGET)) + JOINT_STEP
+    commands = [
+        {"at": 1.0, "pose": [TARGET[0], 0.0, TARGET[1], *pose_quaternion(*TARGET[2:])]},
+        {"at": 2.5, "pose": [0.0, 0.01, 0.64, 0.0, 0.0, 0.0, 1.0]},
+        {"at": 3.0, "pose": [0.0, 0.0, 0.64, math.sin(0.05), 0.0, 0.0, math.cos(0.05)]},
+        {"at": 3.5, "joints": ["q42", "q13", "q23", "q33"],
+         "points": [[1.5, q_target[3], *q_target[:3]]]},
+    ]  # fmt: skip
+    peer = _peer(out, 6.5, commands)
+    try:
+        run = _run_with_bridge(ROS2_DEPLOYMENT, 7.5)
+    finally:
+        _, err = peer.communicate(timeout=180)
+    assert peer.returncode == 0, err.decode(errors="replace")[-3000:]
+    return run, json.loads(out.read_text()), geometry, q_target
+
+
+def test_a_separate_process_receives_joint_states_at_the_configured_rate(session):
+    run, peer, _, _ = session
+    stamps = np.array(peer["/joint_states"]["stamps_ns"], dtype=float) / 1e9
+    assert stamps.size > 100
+    assert np.all(np.diff(stamps) > 0)  # in order, no duplicates
+    span = stamps[-1] - stamps[0]
+    rate = (stamps.size - 1) / span
+    # Every state the bridge published over that span arrived: >= 95 % of 50 Hz.
+    assert rate >= 0.95 * RATE_HZ, f"received {rate:.1f} Hz of {RATE_HZ}"
+    bridge = run.summary["ros2"]
+    assert bridge["error"] is None
+    assert bridge["rows_dropped"] == 0
+    # The peer listened for 6.5 s of the 7.5 s run: it got at most what was published.
+    assert peer["/joint_states"]["count"] <= bridge["published"]["/joint_states"]
+    assert peer["/joint_states"]["count"] >= 0.95 * RATE_HZ * 6.5
+
+
+def test_messages_decode_with_the_ros2_jazzy_typestore(session):
+    from rehabpm.bridges.mcap import typestore
+
+    _, peer, geometry, _ = session
+    store = typestore()
+    for topic, name in (("/joint_states", "sensor_msgs/msg/JointState"),
+                        ("/platform_pose", "geometry_msgs/msg/PoseStamped"),
+                        ("/tf", "tf2_msgs/msg/TFMessage"),
+                        ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")):  # fmt: skip
+        assert peer[topic]["first_cdr_hex"], topic
+        for cdr in peer[topic]["first_cdr_hex"]:
+            data = bytes.fromhex(cdr)
+            message = store.deserialize_cdr(data, name)
+            assert bytes(store.serialize_cdr(message, name)) == data
+    js = store.deserialize_cdr(bytes.fromhex(peer["/joint_states"]["first_cdr_hex"][0]),
+                               "sensor_msgs/msg/JointState")  # fmt: skip
+    assert len(js.name) == 22 and len(js.position) == 22 and len(js.velocity) == 22
+    assert js.header.frame_id == "base"
+    # The actuated joints are the measured ones: at rest at home before any command.
+    home_q = inverse(geometry, geometry.home_pose)
+    actuated = [js.name.index(n) for n in ("q13", "q23", "q33", "q42")]
+    assert np.max(np.abs(js.position[actuated] - home_q)) < 1e-3
+    # Stamps are wall-clock (what rviz2 expects): within a day of now.
+    import time
+
+    assert abs(js.header.stamp.sec - time.time()) < 86400
+    description = peer["/robot_description"]
+    assert description["count"] == 1
+
+
+def test_every_urdf_link_is_on_tf_and_every_joint_on_joint_states(session):
+    import yourdfpy
+
+    _, peer, _, _ = session
+    urdf = yourdfpy.URDF.load(str(REPO / "robots" / "paper.urdf"), load_meshes=False,
+                              build_scene_graph=False)  # fmt: skip
+    links = set(urdf.link_map)
+    children = {child for _, child in peer["tf_frames"]}
+    assert children == links - {"base"}
+    parents = {parent for parent, _ in peer["tf_frames"]}
+    assert parents <= links
+    joints = [j.name for j in urdf.robot.joints if j.type != "fixed"]
+    assert sorted(peer["joint_names"]) == sorted(joints)
+    # Each TF edge is a joint of the URDF (the tree rviz2 composes).
+    edges = {(j.parent, j.child) for j in urdf.robot.joints}
+    assert {tuple(e) for e in peer["tf_frames"]} == edges
+
+
+def test_the_urdf_sent_is_the_robots(session):
+    _, peer, _, _ = session
+    assert peer["/robot_description"]["count"] == 1
+    robot = robot_of(load_deployment(ROS2_DEPLOYMENT))
+    assert build_urdf(robot) == (REPO / "robots" / "paper.urdf").read_text()
+
+
+def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(session):
+    run, peer, geometry, q_target = session
+    commands = run.summary["ros2"]["commands"]
+    assert commands["accepted"] == 2 and commands["refused"] == 2, commands
+    assert commands["adopted"] == 2 and commands["late"] == 0
+    refusals = peer["diagnostic_messages"]
+    assert len(refusals) == 2
+    assert "y = 0.01" in refusals[0] and "Y_f" in refusals[0]
+    assert "roll" in refusals[1]
+    names = set(peer["diagnostic_names"])
+    assert {"rehabpm: control loop", "rehabpm: safety", "rehabpm: components",
+            "rehabpm: ros2 bridge", "rehabpm: command refused"} <= names  # fmt: skip
+    # The joint trajectory ended at rest at its waypoint: the measured platform is there.
+    x, y, z, qx, qy, qz, qw = peer["last_pose"]
+    expected = forward(geometry, q_target)
+    assert y == 0.0
+    assert abs(x - expected.pose[0]) < 1e-3 and abs(z - expected.pose[1]) < 1e-3
+    assert np.allclose((qx, qy, qz, qw), pose_quaternion(*expected.pose[2:]), atol=5e-3)
+    # Nothing unsafe was let through: the safety layer never stopped the robot.
+    assert run.summary["safety"]["events"] == []
+    assert run.summary["safety"]["final_mode"] == "RUN"
+
+
+def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
+    out = tmp_path / "peer.json"
+    peer = _peer(out, 1.5, [{"at": 0.5, "pose": [0.0, 0.0, 0.64, 0.0, 0.0, 0.0, 1.0]}])
+    try:
+        run = _run_with_bridge(REPO / "deployments" / "paper_pid.toml", 3.0)
+    finally:
+        _, err = peer.communicate(timeout=120)
+    assert peer.returncode == 0, err.decode(errors="replace")[-3000:]
+    result = json.loads(out.read_text())
+    commands = run.summary["ros2"]["commands"]
+    assert commands["accepted"] == 0 and commands["refused"] == 1
+    assert commands["accepted_by_deployment"] is False
+    assert any("internal" in m for m in result["diagnostic_messages"])
+
+
+def test_bad_network_options_are_refused_before_anything_runs(monkeypatch):
+    from rehabpm.bridges.dds import NetworkError, NetworkOptions, cyclone_config_xml
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "300")
+    with pytest.raises(NetworkError, match="ROS_DOMAIN_ID"):
+        NetworkOptions().resolved_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    assert NetworkOptions().resolved_domain() == 7
+    options = NetworkOptions()
+    assert options.loopback_only
+    xml = cyclone_config_xml(options)
+    assert '<NetworkInterface name="lo"/>' in xml and "<AllowMulticast>false" in xml
+    assert '<Peer address="127.0.0.1"/>' in xml
+    assert not NetworkOptions(interface="eth0").loopback_only
+    with pytest.raises(NetworkError, match="interface"):
+        cyclone_config_xml(NetworkOptions(interface='lo"/><x'))
