@@ -46,6 +46,7 @@ in shared memory (:mod:`rehabpm.rt.shm`).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -74,6 +75,8 @@ __all__ = [
 ]
 
 READY, CLOSED, UPSTREAM_FINISHED, MATCHED = 1, 0, 2, 3
+START_MARGIN_S = 0.02
+"""A receiver's first cycle comes this long after its senders' samples are due."""
 """Flag bits of a group's control ring."""
 HISTORY = 256
 """Samples a remote input keeps for its playout."""
@@ -85,6 +88,10 @@ class DistributedSpec(BaseModel):
     max_input_age_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
     input_delay_s: Annotated[float, Field(ge=0.0, le=1.0)] = 0.01
     startup_timeout_s: Annotated[float, Field(gt=0.0)] = 30.0
+    start_lead_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    """A sending group starts its loop this long after its receivers are connected, at an
+    instant it announces; each receiver starts ``input_delay_s`` (+20 ms) after it, so its
+    first cycle already has a sample to replay (and it replays from the sender's start)."""
     hosts: dict[str, str] = {}
     """Optional: the host each group runs on (informative; DDS finds the peers)."""
     transport_priority: Annotated[int, Field(ge=1, le=98)] | None = 60
@@ -234,7 +241,7 @@ class _RemoteInputBase(Component):
         for spec in self.outputs:
             ring = rings[f"{self.name}.{spec.name}"]
             n = int(np.prod(spec.shape))
-            history = np.zeros((HISTORY, 2 + n))
+            history = np.zeros((HISTORY, 3 + n))  # sender's monotonic, received, its time, value
             self._ports.append(
                 [ring, self.output(spec.name), history, spec.dtype == "float64", n, 0, spec.shape]
             )
@@ -244,10 +251,14 @@ class _RemoteInputBase(Component):
         """Cycles in which nothing was due (the input held its value)."""
         self.longest_hold_s = 0.0
         self._hold_started: float | None = None
+        self.replayed_s = -math.inf
+        """The sender's executor time of the value written last (read by the node's watcher)."""
+        self._first = True
         return True
 
     def update_hook(self) -> None:
-        now = self._clock.now_s
+        # This cycle on CLOCK_MONOTONIC (the executor's time from its epoch), s.
+        now = _monotonic_now_s(self._clock)
         for entry in self._ports:
             ring, out, history, interpolate, _, count, shape = entry
             rows = ring.drain()
@@ -256,14 +267,22 @@ class _RemoteInputBase(Component):
                     history[count % HISTORY] = row
                     count += 1
                 entry[5] = count
-                # The newest sample of a batch is the one that waited least: the transport's
-                # latency plus the difference of the two executors' start times.
-                lag = now - float(rows[-1, 0])
+                # Received minus sent, both on the wall: the clocks' offset (0 on one
+                # host) plus the transport's latency. The smallest seen is the best
+                # estimate of the offset; a late loop cycle does not enter it.
+                lag = float(np.min(rows[:, 1] - rows[:, 0]))
                 if self._offset is None:
                     self._offset = self._target_offset = lag
                 elif lag < self._target_offset:
                     self._target_offset = lag
             if count == 0:
+                if self._first:
+                    # The processes start together so that a sample is due at the first
+                    # cycle: none means the sender is not there. Stop before any motion.
+                    raise RuntimeError(
+                        f"{self.name}.{out.spec.name}: no sample from the sending process "
+                        f"at the loop's first cycle"
+                    )
                 continue
             tau = now - self._offset - self._delay
             if tau > history[(count - 1) % HISTORY][0]:
@@ -284,14 +303,16 @@ class _RemoteInputBase(Component):
                 # Before every sample kept: the sender's first sample (it starts at rest)
                 # while waiting for the playout to reach it; otherwise hold.
                 if oldest == 0:
-                    out.write(a[2:].reshape(shape))
+                    out.write(a[3:].reshape(shape))
                 continue
+            self.replayed_s = a[2]
             if not interpolate or k == count - 1:
-                out.write(a[2:].reshape(shape))
+                out.write(a[3:].reshape(shape))
                 continue
             b = history[(k + 1) % HISTORY]
             w = (tau - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 1.0
-            out.write((a[2:] + w * (b[2:] - a[2:])).reshape(shape))
+            out.write((a[3:] + w * (b[3:] - a[3:])).reshape(shape))
+        self._first = False
         if self._offset is not None and self._offset > self._target_offset:
             # Follow a smaller transport latency slowly (0.5 % of the clock's rate): a
             # jump would be a step in the reference.
@@ -329,10 +350,18 @@ class _RemoteOutputBase(Component):
             freshness, value = port.read()
             if int(freshness) == 0:
                 continue
-            row[0] = self._clock.now_s
-            row[1] = self._seq
+            row[0] = _monotonic_now_s(self._clock)
+            row[1] = self._clock.now_s
             row[2:] = np.ravel(value)
             ring.offer(row)
+
+
+def _monotonic_now_s(clock) -> float:
+    """The clock's cycle on ``CLOCK_MONOTONIC``, s: remote ports need the real-time executor."""
+    epoch = clock.monotonic_epoch_ns
+    if epoch is None:
+        raise RuntimeError("remote ports need the real-time executor (CLOCK_MONOTONIC time)")
+    return epoch / 1e9 + clock.now_s
 
 
 def _remote_class(base: type, kind: str, component: str, specs: list[PortSpec]) -> type:
@@ -433,7 +462,14 @@ class DistributedTransport:
 
     name = "distributed"
 
-    def __init__(self, plan: GroupPlan, group: str, network: NetworkOptions | None = None) -> None:
+    def __init__(
+        self,
+        plan: GroupPlan,
+        group: str,
+        network: NetworkOptions | None = None,
+        *,
+        ends_at_s: float | None = None,
+    ) -> None:
         self.plan = plan
         self.group = group
         self.network = network or NetworkOptions()
@@ -442,10 +478,14 @@ class DistributedTransport:
         self.inputs = plan.inputs_of(group)
         self.outputs = plan.outputs_of(group)
         for r in (*self.inputs, *self.outputs):
-            width = 2 + int(np.prod(r.spec.shape))
+            # Sent: [monotonic, time, value]; received: [monotonic, received, time, value].
+            width = (3 if r in self.inputs else 2) + int(np.prod(r.spec.shape))
             self.rings[r.key] = SharedRing(new_name("port"), 4096, width, create=True)
         self.control = SharedRing(new_name("ctl"), 1, 1, create=True)
         self.report_block = SharedBlock(new_name("rep"), 1 << 14, create=True)
+        self.upstream_ends = SharedBlock(new_name("end"), 1 << 12, create=True)
+        self.announce = SharedBlock(new_name("ann"), 1 << 10, create=True)
+        self.ends_at_s = ends_at_s
         self._workdir = Path(tempfile.mkdtemp(prefix="rehabpm_node_"))
         self._process: subprocess.Popen | None = None
         self._stop = threading.Event()
@@ -480,6 +520,9 @@ class DistributedTransport:
             "control": self.control.spec(),
             "report": self.report_block.spec(),
             "upstream": sorted({r.sender for r in self.inputs}),
+            "upstream_ends": self.upstream_ends.spec(),
+            "announce": self.announce.spec(),
+            "ends_at_s": self.ends_at_s,
             "priority": spec.transport_priority,
         }
         path = self._workdir / "config.json"
@@ -499,14 +542,32 @@ class DistributedTransport:
                 deadline,
                 "the groups that receive its outputs (start them)",
             )
-        for r in self.inputs:
-            ring = self.rings[r.key]
-            self._wait(
-                lambda ring=ring: ring.pending > 0,
-                deadline,
-                f"the first sample of {r.key} from group {r.sender!r} (start it)",
+        # When to start: after every sender (their announced first deadline + the playout
+        # delay + a margin), or, for a group that only sends, a little ahead of now.
+        announced: dict = {}
+        if self.inputs:
+            senders = {r.sender for r in self.inputs}
+
+            def all_announced() -> bool:
+                raw = self.upstream_ends.read_new()
+                if raw is not None:
+                    announced.update(json.loads(raw))
+                return senders <= {g for g, a in announced.items() if "start_at_ns" in a}
+
+            self._wait(all_announced, deadline, f"groups {sorted(senders)} to announce a start")
+            start_at = max(announced[g]["start_at_ns"] for g in senders) + round(
+                (spec.input_delay_s + START_MARGIN_S) * 1e9
             )
-        self.startup = {"waited_s": time.monotonic() - t0}
+        else:
+            start_at = time.monotonic_ns() + round(spec.start_lead_s * 1e9)
+        self.start_at_ns = start_at
+        executor.start_at_ns = start_at
+        self.announce.write(
+            json.dumps({"start_at_ns": start_at, "ends_at_s": self.ends_at_s}).encode()
+        )
+        self._announced = announced
+        self.startup = {"waited_s": time.monotonic() - t0,
+                        "starts_in_s": (start_at - time.monotonic_ns()) / 1e9}  # fmt: skip
         self._watch = threading.Thread(
             target=self._watch_upstream, name="rehabpm-node", daemon=True
         )
@@ -528,9 +589,24 @@ class DistributedTransport:
             time.sleep(0.005)
 
     def _watch_upstream(self) -> None:
-        # A sender that ended normally: end normally too (not a stale-input stop).
-        while not self._stop.wait(0.02):
-            if self.control.flag(UPSTREAM_FINISHED):
+        # A sender that ends normally: end normally too (not a stale-input stop), once
+        # the last sample it announced has been replayed, or when it says it finished.
+        proxies = [c for c in self.executor.graph.order if isinstance(c, _RemoteInputBase)]
+        last = self.executor.period_s * 1.5
+        announced = dict(getattr(self, "_announced", {}))
+        while not self._stop.wait(0.005):
+            raw = self.upstream_ends.read_new()
+            if raw is not None:
+                announced.update(json.loads(raw))
+            ends = {
+                g: a["ends_at_s"] for g, a in announced.items() if a.get("ends_at_s") is not None
+            }
+            replayed = bool(ends) and all(
+                self.plan.group_of[c.name] in ends
+                and c.replayed_s >= ends[self.plan.group_of[c.name]] - last
+                for c in proxies
+            )
+            if replayed or self.control.flag(UPSTREAM_FINISHED):
                 self.upstream_finished_at_s = self.executor.clock.now_s
                 self.executor.request_stop()
                 return
@@ -569,6 +645,7 @@ class DistributedTransport:
                 "network": self.network.describe(),
                 **self.startup,
                 "upstream_finished_at_s": getattr(self, "upstream_finished_at_s", None),
+                "late_start_s": getattr(self.executor, "late_start_ns", 0) / 1e9,
                 "ports": {
                     k: {"offered": r.offered, "dropped": r.dropped} for k, r in self.rings.items()
                 },
@@ -587,7 +664,10 @@ class DistributedTransport:
         return report
 
     def _close_rings(self) -> None:
-        for ring in (*self.rings.values(), self.control, self.report_block):
+        for ring in (
+            *self.rings.values(), self.control, self.report_block, self.upstream_ends,
+            self.announce,
+        ):  # fmt: skip
             ring.close()
 
 
@@ -603,6 +683,8 @@ class _Sidecar:
         )
         self.control = SharedRing.attach(config["control"])
         self.report = SharedBlock.attach(config["report"])
+        self.upstream = SharedBlock.attach(config["upstream_ends"])
+        self.announce = SharedBlock.attach(config["announce"])
         self.inputs = [(i, SharedRing.attach(i["ring"])) for i in config["inputs"]]
         self.outputs = [(o, SharedRing.attach(o["ring"])) for o in config["outputs"]]
         self.received = [0] * len(self.inputs)
@@ -629,7 +711,9 @@ class _Sidecar:
                 self.realtime = f"not taken: {exc}"
         try:
             dp = participant(self.network)
-            qos = ros2_qos(64)
+            # Room for 2 s of samples at 1 kHz on both sides: a sidecar the machine stalls
+            # catches up instead of losing samples (reliable delivery).
+            qos = ros2_qos(2000)
             writers = [
                 DataWriter(dp, Topic(dp, o["topic"], msg.PortSample, qos=qos), qos=qos)
                 for o, _ in self.outputs
@@ -648,8 +732,10 @@ class _Sidecar:
             )
             node_writer = DataWriter(dp, node_topic, qos=state_qos)
             node_reader = DataReader(dp, node_topic, qos=state_qos)
+            upstream_ends: dict[str, dict] = {}
             self.control.set_flag(READY)
             last_seq = [0] * len(self.inputs)
+            next_seq = [1] * len(self.outputs)
             upstream = set(self.config["upstream"])
             matched = not writers
             while not self.control.flag(CLOSED):
@@ -662,11 +748,8 @@ class _Sidecar:
                         self.control.set_flag(MATCHED)
                 for k, (_, ring) in enumerate(self.outputs):
                     for row in ring.drain():
-                        sample = msg.PortSample(
-                            stamp=msg.time_from_ns(round(row[0] * 1e9)),
-                            sequence=int(row[1]),
-                            data=row[2:].tolist(),
-                        )
+                        sample = _sample(row, next_seq[k])
+                        next_seq[k] += 1
                         writers[k].write(sample)
                         self.sent[k] += 1
                         busy = True
@@ -678,27 +761,38 @@ class _Sidecar:
                             self.lost[k] += sample.sequence - last_seq[k] - 1
                         last_seq[k] = sample.sequence
                         t = sample.stamp.sec + sample.stamp.nanosec * 1e-9
-                        row = np.concatenate([[t, float(sample.sequence)], sample.data])
+                        received = time.monotonic()
+                        row = np.concatenate([[t, received, sample.time_s], sample.data])
                         self.inputs[k][1].offer(row)
                         self.received[k] += 1
                         busy = True
                 for sample in node_reader.take(N=8):
                     if isinstance(sample, msg.String):
                         state = json.loads(sample.data)
-                        if state.get("group") in upstream and state.get("state") == "finished":
+                        if state.get("group") not in upstream:
+                            continue
+                        if state.get("state") == "finished":
                             self.control.set_flag(UPSTREAM_FINISHED)
+                        elif state.get("state") == "starting":
+                            upstream_ends[state["group"]] = {
+                                "start_at_ns": state["start_at_ns"],
+                                "ends_at_s": state.get("ends_at_s"),
+                            }
+                            self.upstream.write(json.dumps(upstream_ends).encode())
+                raw = self.announce.read_new()
+                if raw is not None:
+                    # This group's start instant (CLOCK_MONOTONIC) and end (its executor
+                    # time): receivers start after it and end after its last sample.
+                    node_writer.write(msg.String(data=json.dumps({
+                        "group": self.config["group"], "state": "starting", **json.loads(raw),
+                    })))  # fmt: skip
                 if not busy:
                     time.sleep(0.0003)
             # Drain what the loop wrote last, then say this group ended normally.
             for k, (_, ring) in enumerate(self.outputs):
                 for row in ring.drain():
-                    writers[k].write(
-                        msg.PortSample(
-                            stamp=msg.time_from_ns(round(row[0] * 1e9)),
-                            sequence=int(row[1]),
-                            data=row[2:].tolist(),
-                        )
-                    )
+                    writers[k].write(_sample(row, next_seq[k]))
+                    next_seq[k] += 1
                     self.sent[k] += 1
             node_writer.write(
                 msg.String(data=json.dumps({"group": self.config["group"], "state": "finished"}))
@@ -726,10 +820,19 @@ class _Sidecar:
         for ring in (
             self.control,
             self.report,
+            self.upstream,
+            self.announce,
             *(r for _, r in self.inputs),
             *(r for _, r in self.outputs),
         ):
             ring.close()
+
+
+def _sample(row: np.ndarray, seq: int) -> msg.PortSample:
+    return msg.PortSample(
+        stamp=msg.time_from_ns(round(row[0] * 1e9)), sequence=seq, time_s=float(row[1]),
+        data=row[2:].tolist(),
+    )  # fmt: skip
 
 
 def main(argv: list[str]) -> None:

@@ -197,13 +197,16 @@ class JointTrajectory(IdlStruct, typename="trajectory_msgs::msg::dds_::JointTraj
 class PortSample(IdlStruct, typename="rehabpm_msgs::msg::dds_::PortSample_"):
     """One sample of an output port crossing processes.
 
-    ``sequence`` counts the writer's samples (a gap is a lost sample);
-    ``stamp`` is the writer's executor time; ``data`` the port's value, flattened,
-    as float64 (bool and integer ports convert exactly for the values they hold).
+    ``stamp`` is the writer's cycle on its ``CLOCK_MONOTONIC`` (the playout's time
+    base); ``sequence`` counts the writer's samples (a gap is a lost sample);
+    ``time_s`` is the writer's executor time; ``data`` the port's value,
+    flattened, as float64 (bool and integer ports convert exactly for the values
+    they hold).
     """
 
     stamp: Time = field(default_factory=Time)
     sequence: uint64 = 0
+    time_s: float64 = 0.0
     data: idl.sequence[float64] = field(default_factory=list)
 
 

@@ -39,7 +39,7 @@ def run_node(
 
     plan = plan_groups(load_deployment(path))
     deployment = group_deployment(plan, group)
-    transport = DistributedTransport(plan, group, network)
+    transport = DistributedTransport(plan, group, network, ends_at_s=duration_s)
     return run_deployment(
         deployment,
         duration_s=duration_s,

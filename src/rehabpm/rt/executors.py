@@ -318,6 +318,9 @@ class RealtimeExecutor(Executor):
         if not 0.0 <= spin_s < period_s:
             raise ValueError(f"executor: spin_s must be in [0, period_s), got {spin_s}")
         self.spin_ns = round(spin_s * 1e9)
+        self.start_at_ns: int | None = None
+        """``CLOCK_MONOTONIC`` (ns) of the first deadline, when processes start together;
+        ``None``: one period after the loop is ready. A time already past starts at once."""
         self.priority = priority
         self.cpu = cpu
         self.lock_memory = lock_memory
@@ -377,6 +380,9 @@ class RealtimeExecutor(Executor):
         now = time.monotonic_ns
         perf = time.perf_counter_ns
         start = now() + period_ns
+        if self.start_at_ns is not None and self.start_at_ns > start:
+            start = self.start_at_ns
+        self.late_start_ns = max(start - (self.start_at_ns or start), 0)
         self.clock.monotonic_epoch_ns = start - period_ns
         status = "completed"
         k = 0
