@@ -52,10 +52,11 @@ def test_both_groups_ran_and_the_loop_ended_when_the_reference_did(movement_1):
     assert reference["twin_final"] is None  # no cards in the reference process: no twin
     d = loop["distributed"]
     assert d["error"] is None
-    assert set(d["received"]) == {
-        "rt/rehabpm/paper_pid_distributed/ik/q_ref",
-        "rt/rehabpm/paper_pid_distributed/reference/pose_ref",
-    }
+    # rt/rehabpm/<deployment>/<this run's session>/<component>/<port>
+    topics = sorted(d["received"])
+    assert [t.split("/")[:3] for t in topics] == [["rt", "rehabpm", "paper_pid_distributed"]] * 2
+    assert [t.split("/")[4:] for t in topics] == [["ik", "q_ref"], ["reference", "pose_ref"]]
+    assert topics[0].split("/")[3] == topics[1].split("/")[3] != ""
     sent = reference["distributed"]["sent"]
     for topic, n in d["received"].items():
         assert d["lost"][topic] == 0
@@ -80,13 +81,32 @@ def test_distributed_tracks_movement_1_like_one_process(movement_1):
 
 
 def test_the_loop_replays_the_reference_at_a_constant_delay(movement_1):
-    _, out = movement_1
-    trace = np.load(out / "loop" / "trace.npz")
-    q_ref = trace["ik__q_ref"]
-    # Smooth: no step and no hold in the replayed reference while it moved (the
-    # reference's own second difference at 1 kHz stays that of movement 1).
-    d2 = np.abs(np.diff(q_ref, 2, axis=0)).max(axis=1) / 1e-6
-    assert d2.max() < 1.0, f"reference acceleration up to {d2.max():.2f} m/s^2"
+    result, out = movement_1
+    loop, reference = result["summaries"]["loop"], result["summaries"]["reference"]
+    sent = np.load(out / "reference" / "trace.npz")
+    got = np.load(out / "loop" / "trace.npz")
+    playout = loop["distributed"]["playout"]["ik"]
+    # On one host the clocks agree: the offset is the least transport latency seen.
+    assert 0.0 < playout["offset_s"] < 0.005
+    # The loop's time t replays the sender's time t + (epoch difference) - offset - delay.
+    shift = (
+        (loop["distributed"]["monotonic_epoch_ns"] - reference["distributed"]["monotonic_epoch_ns"])
+        / 1e9 - playout["offset_s"] - playout["delay_s"]
+    )  # fmt: skip
+    t_sender = got["time_s"] + shift
+    expected = np.stack(
+        [np.interp(t_sender, sent["time_s"], sent["ik__q_ref"][:, j]) for j in range(4)], axis=1
+    )
+    inside = (t_sender > sent["time_s"][0]) & (t_sender < sent["time_s"][-1])
+    error = np.abs(got["ik__q_ref"] - expected).max(axis=1)[inside]
+    # Exact while samples arrive in time (the offset only moves by microseconds); where the
+    # transport was late the loop held (counted) instead of inventing values.
+    exact = error < 2e-6
+    assert np.count_nonzero(~exact) <= playout["held_cycles"] + 50, (
+        np.count_nonzero(~exact), playout,
+    )  # fmt: skip
+    assert playout["held_cycles"] <= 0.01 * got["time_s"].size
+    assert np.median(error) < 1e-7
 
 
 def test_killing_the_reference_process_holds_then_protective_stops(tmp_path):

@@ -324,7 +324,7 @@ def test_playout_replays_the_sender_delay_behind_through_jitter(plan):
     offset = first_batch[-1, 1] - first_batch[-1, 0]  # the first batch's newest sample's lag
     assert offset == pytest.approx(2 * PERIOD_S, abs=1e-9) and lags.min() >= offset - 1e-9
     assert all(f is Freshness.NEW for f in fresh), "written every cycle while samples are due"
-    assert c.held_cycles == 0 and c.longest_hold(clock.now_s) == 0.0
+    assert c.held_cycles == 0 and c.longest_hold() == 0.0
     # The output is the sender's signal at now - offset - delay_s (its own clock).
     now = EPOCH_NS / 1e9 + np.arange(1500) * PERIOD_S
     error = np.abs(out - signal(now - offset - delay - SENDER_EPOCH_S)).max()
@@ -374,15 +374,8 @@ def test_playout_interpolates_holds_when_starved_and_resumes(plan):
     assert HISTORY * PERIOD_S > stall[1] - stall[0] + 0.02, "the stall fits in the history"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rehabpm/bridges/distributed.py: _RemoteInputBase.update_hook stores _hold_started on "
-    "CLOCK_MONOTONIC (_monotonic_now_s), but longest_hold(now_s) subtracts it from the caller's "
-    "now_s, and DistributedTransport.stop passes executor.clock.now_s (time since start): a hold "
-    "still going on at the end comes out negative and is dropped (0.0 instead of its length)",
-)
 def test_a_hold_still_going_on_counts_in_the_hold_statistics(plan):
-    """``DistributedTransport.stop`` asks ``longest_hold(executor.clock.now_s)``."""
+    """``DistributedTransport.stop`` asks ``longest_hold()`` at the end of the run."""
     rows = transport(300, latency_s=PERIOD_S, seed=1)
     c, ring, clock, reader = proxy(plan, plan.spec.input_delay_s)
     try:
@@ -390,4 +383,4 @@ def test_a_hold_still_going_on_counts_in_the_hold_statistics(plan):
     finally:
         ring.close()
     assert c.held_cycles > 40
-    assert c.longest_hold(clock.now_s) == pytest.approx((c.held_cycles - 1) * PERIOD_S, abs=1e-9)
+    assert c.longest_hold() == pytest.approx((c.held_cycles - 1) * PERIOD_S, abs=1e-9)

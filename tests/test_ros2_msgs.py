@@ -123,5 +123,5 @@ def test_time_from_ns_splits_seconds_exactly() -> None:
 
 
 def test_port_sample_round_trips() -> None:
-    sample = m.PortSample(stamp=m.Time(3, 4), sequence=2**40, data=[1.0, -2.5, 0.0])
+    sample = m.PortSample(stamp=m.Time(3, 4), sequence=2**40, time_s=1.5, data=[1.0, -2.5, 0.0])
     assert m.PortSample.deserialize(sample.serialize()) == sample

@@ -174,12 +174,6 @@ def test_block_reader_skips_a_write_in_progress():
         block.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rehabpm/rt/shm.py SharedBlock.__init__ does not validate capacity (SharedRing does): "
-    "a negative capacity creates the /dev/shm segment, then fails in np.ndarray with a TypeError "
-    "and never unlinks it (the segment leaks)",
-)
 def test_block_refuses_a_bad_capacity_without_leaving_a_segment():
     name = new_name("bad")
     try:

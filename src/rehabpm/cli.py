@@ -667,6 +667,12 @@ def node(
         list[str] | None, typer.Option("--peer", help="A unicast discovery peer (repeat).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
+    session: Annotated[
+        str,
+        typer.Option(
+            "--session", help="Run id shared by every group of one run (separates their topics)."
+        ),
+    ] = "",
 ) -> None:
     """Run one group of a distributed deployment; the others run in their own processes."""
     from rehabpm.bridges.dds import NetworkOptions
@@ -680,8 +686,9 @@ def node(
                 peers=tuple(peers) if peers else ("127.0.0.1",),
             )  # fmt: skip
             result = run_node(
-                deployment, group, duration_s=duration, out_dir=out, network=network, seed=seed
-            )
+                deployment, group, duration_s=duration, out_dir=out, network=network, seed=seed,
+                session=session,
+            )  # fmt: skip
         except (*errors, ValueError, RuntimeError) as exc:
             _print_error(str(exc))
             raise typer.Exit(EXIT_ERROR) from None

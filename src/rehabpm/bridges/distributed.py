@@ -130,8 +130,11 @@ class GroupPlan:
         return [r for r in self.remote if r.sender == group]
 
 
-def topic_of(deployment_name: str, remote: RemotePort) -> str:
-    return f"rt/rehabpm/{deployment_name}/{remote.component}/{remote.port}"
+def topic_of(deployment_name: str, remote: RemotePort | None, session: str = "") -> str:
+    """``rt/rehabpm/<deployment>[/<session>]/<component>/<port>``; ``.../nodes`` for None
+    (the groups' announcements: start instant, end, finished)."""
+    prefix = f"rt/rehabpm/{deployment_name}" + (f"/{session}" if session else "")
+    return f"{prefix}/nodes" if remote is None else f"{prefix}/{remote.component}/{remote.port}"
 
 
 def plan_groups(deployment: Deployment) -> GroupPlan:
@@ -319,9 +322,16 @@ class _RemoteInputBase(Component):
             step = 0.005 * self._clock.period_s
             self._offset = max(self._offset - step, self._target_offset)
 
-    def longest_hold(self, now_s: float) -> float:
-        """The longest time the input held, counting a hold still going on at ``now_s``."""
-        ongoing = now_s - self._hold_started if self._hold_started is not None else 0.0
+    @property
+    def offset_s(self) -> float | None:
+        """The playout's clock offset (receiver minus sender, with the least latency seen), s."""
+        return getattr(self, "_offset", None)
+
+    def longest_hold(self) -> float:
+        """The longest time the input held, counting a hold still going on (s)."""
+        ongoing = 0.0
+        if self._hold_started is not None and self._clock.monotonic_epoch_ns is not None:
+            ongoing = _monotonic_now_s(self._clock) - self._hold_started
         return max(self.longest_hold_s, ongoing)
 
 
@@ -469,7 +479,11 @@ class DistributedTransport:
         network: NetworkOptions | None = None,
         *,
         ends_at_s: float | None = None,
+        session: str = "",
     ) -> None:
+        if session and not all(ch.isalnum() or ch == "_" for ch in session):
+            raise ValueError(f"session {session!r}: letters, digits and '_' only")
+        self.session = session
         self.plan = plan
         self.group = group
         self.network = network or NetworkOptions()
@@ -507,14 +521,17 @@ class DistributedTransport:
             "network": self.network.describe(),
             "inputs": [
                 {
-                    "topic": topic_of(self.plan.deployment.name, r),
+                    "topic": topic_of(self.plan.deployment.name, r, self.session),
                     "ring": self.rings[r.key].spec(),
                     "sender": r.sender,
                 }
                 for r in self.inputs
             ],
             "outputs": [
-                {"topic": topic_of(self.plan.deployment.name, r), "ring": self.rings[r.key].spec()}
+                {
+                    "topic": topic_of(self.plan.deployment.name, r, self.session),
+                    "ring": self.rings[r.key].spec(),
+                }
                 for r in self.outputs
             ],
             "control": self.control.spec(),
@@ -523,6 +540,7 @@ class DistributedTransport:
             "upstream_ends": self.upstream_ends.spec(),
             "announce": self.announce.spec(),
             "ends_at_s": self.ends_at_s,
+            "session": self.session,
             "priority": spec.transport_priority,
         }
         path = self._workdir / "config.json"
@@ -566,6 +584,9 @@ class DistributedTransport:
             json.dumps({"start_at_ns": start_at, "ends_at_s": self.ends_at_s}).encode()
         )
         self._announced = announced
+        # The loop prepares (components, real-time setup) while the senders count down to
+        # their start; its first cycle comes after their first sample is due, and a remote
+        # input that has none then stops the run before any motion (_RemoteInputBase).
         self.startup = {"waited_s": time.monotonic() - t0,
                         "starts_in_s": (start_at - time.monotonic_ns()) / 1e9}  # fmt: skip
         self._watch = threading.Thread(
@@ -603,7 +624,7 @@ class DistributedTransport:
             }
             replayed = bool(ends) and all(
                 self.plan.group_of[c.name] in ends
-                and c.replayed_s >= ends[self.plan.group_of[c.name]] - last
+                and getattr(c, "replayed_s", -math.inf) >= ends[self.plan.group_of[c.name]] - last
                 for c in proxies
             )
             if replayed or self.control.flag(UPSTREAM_FINISHED):
@@ -646,13 +667,15 @@ class DistributedTransport:
                 **self.startup,
                 "upstream_finished_at_s": getattr(self, "upstream_finished_at_s", None),
                 "late_start_s": getattr(self.executor, "late_start_ns", 0) / 1e9,
+                "monotonic_epoch_ns": self.executor.clock.monotonic_epoch_ns,
                 "ports": {
                     k: {"offered": r.offered, "dropped": r.dropped} for k, r in self.rings.items()
                 },
                 "playout": {
                     c.name: {
                         "held_cycles": c.held_cycles,
-                        "longest_hold_s": c.longest_hold(self.executor.clock.now_s),
+                        "longest_hold_s": c.longest_hold(),
+                        "offset_s": c.offset_s,
                         "delay_s": self.plan.spec.input_delay_s,
                     }
                     for c in self.executor.graph.order
@@ -728,7 +751,10 @@ class _Sidecar:
                 Policy.History.KeepLast(8),
             )
             node_topic = Topic(
-                dp, f"rt/rehabpm/{self.config['deployment']}/nodes", msg.String, qos=state_qos
+                dp,
+                topic_of(self.config["deployment"], None, self.config.get("session", "")),
+                msg.String,
+                qos=state_qos,
             )
             node_writer = DataWriter(dp, node_topic, qos=state_qos)
             node_reader = DataReader(dp, node_topic, qos=state_qos)
@@ -739,6 +765,8 @@ class _Sidecar:
             upstream = set(self.config["upstream"])
             matched = not writers
             while not self.control.flag(CLOSED):
+                if not self.parent.alive():
+                    return  # the node died (e.g. killed): nothing to send for, say nothing
                 busy = False
                 if not matched:
                     matched = all(
@@ -773,7 +801,11 @@ class _Sidecar:
                             continue
                         if state.get("state") == "finished":
                             self.control.set_flag(UPSTREAM_FINISHED)
-                        elif state.get("state") == "starting":
+                        elif (
+                            state.get("state") == "starting"
+                            and state["start_at_ns"] > time.monotonic_ns() - 1_000_000_000
+                        ):
+                            # (An announcement of a start long past is another run's.)
                             upstream_ends[state["group"]] = {
                                 "start_at_ns": state["start_at_ns"],
                                 "ends_at_s": state.get("ends_at_s"),
@@ -837,7 +869,12 @@ def _sample(row: np.ndarray, seq: int) -> msg.PortSample:
 
 def main(argv: list[str]) -> None:
     """The sidecar of one group: ``python -m rehabpm.bridges.distributed CONFIG.json``."""
-    _Sidecar(json.loads(Path(argv[0]).read_text())).run()
+    from rehabpm.rt.shm import ParentWatch
+
+    watch = ParentWatch()
+    sidecar = _Sidecar(json.loads(Path(argv[0]).read_text()))
+    sidecar.parent = watch
+    sidecar.run()
 
 
 if __name__ == "__main__":

@@ -497,7 +497,7 @@ class _Sidecar:
             if now >= next_command and not closed:
                 self._take_commands()
                 next_command = now + command_period
-            if closed:
+            if closed or not self.parent.alive():
                 return
             time.sleep(max(min(next_t, next_diag, next_command) - time.monotonic(), 0.0005))
 
@@ -736,8 +736,12 @@ def joint_waypoints(message: msg.JointTrajectory) -> tuple[np.ndarray, np.ndarra
 
 def main(argv: list[str]) -> None:
     """The sidecar: ``python -m rehabpm.bridges.ros2 CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
-    config = json.loads(Path(argv[0]).read_text())
-    _Sidecar(config).run()
+    from rehabpm.rt.shm import ParentWatch
+
+    watch = ParentWatch()
+    sidecar = _Sidecar(json.loads(Path(argv[0]).read_text()))
+    sidecar.parent = watch
+    sidecar.run()
 
 
 if __name__ == "__main__":

@@ -34,12 +34,18 @@ def run_node(
     network: NetworkOptions | None = None,
     progress: Callable | None = None,
     seed: int = 0,
+    session: str = "",
 ) -> Run:
+    """Run ``group`` of the distributed deployment ``path`` here (``rehabpm node``).
+
+    ``session`` separates runs of the same deployment on one DDS domain (its topics
+    get it as a level); every group of a run must be given the same.
+    """
     from rehabpm.bridges.distributed import DistributedTransport, group_deployment, plan_groups
 
     plan = plan_groups(load_deployment(path))
     deployment = group_deployment(plan, group)
-    transport = DistributedTransport(plan, group, network, ends_at_s=duration_s)
+    transport = DistributedTransport(plan, group, network, ends_at_s=duration_s, session=session)
     return run_deployment(
         deployment,
         duration_s=duration_s,
@@ -88,8 +94,11 @@ def launch(
     ``on_started`` is called with the processes once all are started (a test
     uses it to kill one). Each group writes into ``out_dir/<group>``.
     """
+    import secrets
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    session = f"s{secrets.token_hex(4)}"  # this run's topics only
     processes: dict[str, subprocess.Popen] = {}
     logs = {}
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -108,6 +117,8 @@ def launch(
                 repr(duration_s),
                 "--out",
                 str(out / group),
+                "--session",
+                session,
                 *extra_args,
             ],
             stdout=logs[group],

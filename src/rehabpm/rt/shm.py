@@ -33,7 +33,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-__all__ = ["SharedBlock", "SharedRing", "check_platform", "new_name"]
+__all__ = ["ParentWatch", "SharedBlock", "SharedRing", "check_platform", "new_name"]
 
 _HEADER = 8  # int64 slots
 _HEAD, _TAIL, _DROPPED, _FLAGS = 0, 1, 2, 3
@@ -46,6 +46,34 @@ def check_platform() -> None:
             f"rehabpm.rt.shm: shared-memory hand-offs rely on x86 store ordering; "
             f"this machine is {machine!r}"
         )
+
+
+class ParentWatch:
+    """For a sidecar process: die with the process that started it.
+
+    The kernel sends ``SIGKILL`` when the parent dies (``PR_SET_PDEATHSIG``), and
+    :meth:`alive` checks the parent's pid too (in case the parent died before the
+    request took effect). A killed run thus leaves no sidecar publishing for it.
+    """
+
+    def __init__(self) -> None:
+        import os
+
+        self._parent = os.getppid()
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            PR_SET_PDEATHSIG = 1
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - not Linux
+            pass
+
+    def alive(self) -> bool:
+        import os
+
+        return os.getppid() == self._parent
 
 
 def new_name(prefix: str) -> str:
@@ -179,6 +207,8 @@ class SharedBlock:
     def __init__(self, name: str, capacity: int, *, create: bool) -> None:
         self.name = name
         self._capacity = int(capacity)
+        if self._capacity < 1:
+            raise ValueError(f"SharedBlock: capacity must be >= 1, got {capacity}")
         self._shm = _attach(name, 16 + self._capacity, create)
         self._owner = create
         self._seq = np.ndarray((2,), dtype=np.int64, buffer=self._shm.buf)  # sequence, length
