@@ -453,6 +453,17 @@ class SampledTrajectory:
         self.based_on = 0
         """The ``seq`` of the reference it was planned from (0: the initial hold)."""
 
+    @classmethod
+    def adopt(cls, start_s: float, period_s: float, poses: np.ndarray, previous=None):
+        """A table checked elsewhere (e.g. by the planner of another process): ``poses`` is
+        used as given, not copied nor checked again (the real-time side)."""
+        self = cls.__new__(cls)
+        self.start_s, self.period_s, self.poses = float(start_s), float(period_s), poses
+        self._n = poses.shape[0]
+        self.end_s = self.start_s + (self._n - 1) * self.period_s
+        self.previous, self.source, self.seq, self.based_on = previous, "adopted", 0, 0
+        return self
+
     def pose(self, t_s: float) -> np.ndarray:
         u = (t_s - self.start_s) / self.period_s
         if u < 0.0:

@@ -115,6 +115,8 @@ READY, CLOSED = 1, 0
 """Flag bits of the tap ring: the sidecar is ready (set by it); the run is over (set by the run)."""
 COMMAND_BYTES = 8 * (8 + 4 * 130_000)
 """Room for a planned command: 130 s of poses at 1 kHz."""
+TABLES = 5
+"""Command tables the loop side keeps in rotation (see :class:`SharedReferenceInbox`)."""
 
 
 class SharedReferenceInbox:
@@ -135,6 +137,12 @@ class SharedReferenceInbox:
         self._pending = None
         self._adopted = 0
         self._late = 0
+        # Tables read in place (no allocation in the loop), in rotation: a table is reused
+        # five commands later, when it is neither followed nor anyone's "previous" (a
+        # command takes over command_lead_s after it arrives; commands come at most at
+        # command_rate_hz, so lead x rate + 2 = 4 tables would do).
+        self._tables = [np.zeros(COMMAND_BYTES, dtype=np.uint8) for _ in range(TABLES)]
+        self._next = 0
         self._write_acks()
 
     def _write_acks(self) -> None:
@@ -142,15 +150,16 @@ class SharedReferenceInbox:
 
     @property
     def pending(self):
-        raw = self._commands.read_new()
-        if raw is not None:
+        buffer = self._tables[self._next]
+        if self._commands.read_new_into(buffer) is not None:
             from rehabpm.trajectories import SampledTrajectory
 
-            values = np.frombuffer(raw, dtype=np.float64)
+            self._next = (self._next + 1) % TABLES
+            values = buffer.view(np.float64)
             seq, based_on, start_s, period_s, n = values[:5]
-            table = SampledTrajectory(float(start_s), float(period_s),
-                                      values[8 : 8 + 4 * int(n)].reshape(int(n), 4),
-                                      previous=self._active)  # fmt: skip
+            table = SampledTrajectory.adopt(
+                start_s, period_s, values[8 : 8 + 4 * int(n)].reshape(int(n), 4), self._active
+            )
             table.seq, table.based_on = int(seq), int(based_on)
             if table.based_on != self._active_seq:
                 table.start_s = -math.inf  # planned from another reference: never adopted

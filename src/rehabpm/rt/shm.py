@@ -250,6 +250,19 @@ class SharedBlock:
         self._seen = s1
         return out
 
+    def read_new_into(self, out: np.ndarray) -> int | None:
+        """Like :meth:`read_new`, into the preallocated ``out`` (uint8, big enough); no
+        allocation. Returns the number of bytes, or ``None``."""
+        s1 = int(self._seq[0])
+        if s1 == self._seen or s1 & 1:
+            return None
+        n = min(int(self._seq[1]), self._capacity, out.size)
+        out[:n] = self._data[:n]
+        if int(self._seq[0]) != s1:
+            return None
+        self._seen = s1
+        return n
+
     @property
     def sequence(self) -> int:
         return int(self._seq[0])
