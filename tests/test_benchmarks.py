@@ -65,3 +65,23 @@ def test_rt_benchmark_quick_run(tmp_path: Path) -> None:
         assert case["status"] == "completed"
         assert case["wakeup_latency_us"]["samples"] == case["cycles"]
     assert cases["realtime"][0]["took_effect"]["sched_fifo"] is False
+
+
+def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> None:
+    report = quick_run("bench_ros2.py", tmp_path / "ros2.json", timeout_s=300)
+    runs = {r["case"]: r for r in report["runs"]}
+    assert set(runs) == {"no bridge", "bridge", "bridge + flood"}
+    for run in runs.values():
+        assert run["status"] == "completed" and run["cycles"] == 3000
+        assert run["safety_events"] == 0
+    for case in ("bridge", "bridge + flood"):
+        assert runs[case]["bridge"]["error"] is None
+        assert runs[case]["bridge"]["rows_dropped"] == 0
+        assert runs[case]["peer"]["joint_states_received"] > 0
+    flood = runs["bridge + flood"]
+    # Thousands of commands a second went out; the bridge took in at most one per
+    # command poll (20 Hz): the rest never reached Python, let alone the loop.
+    assert flood["peer"]["commands_sent_per_s"] > 1000
+    assert flood["bridge"]["commands"]["received"] <= 20 * 3.0 + 5
+    assert flood["bridge"]["commands"]["accepted"] >= 1
+    assert report["summary"]["flood_vs_bridge"]["compute_p99_ratio"] > 0

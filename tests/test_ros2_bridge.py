@@ -197,3 +197,41 @@ def test_bad_network_options_are_refused_before_anything_runs(monkeypatch):
     assert not NetworkOptions(interface="eth0").loopback_only
     with pytest.raises(NetworkError, match="interface"):
         cyclone_config_xml(NetworkOptions(interface='lo"/><x'))
+
+
+def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
+    import xml.etree.ElementTree as ET
+
+    from cyclonedds.domain import Domain
+
+    from rehabpm.bridges.dds import LOOPBACK_CONFIG_XML
+
+    path = REPO / "robots" / "cyclonedds_loopback.xml"
+    shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode")
+    assert shipped.replace("\n", "") == LOOPBACK_CONFIG_XML
+    Domain(97, f"file://{path}")  # parses and configures (raises on a bad config)
+
+
+def test_rehabpm_urdf_writes_the_shipped_file(tmp_path):
+    from typer.testing import CliRunner
+
+    from rehabpm.cli import app
+
+    out = tmp_path / "robot.urdf"
+    result = CliRunner().invoke(app, ["urdf", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.read_text() == (REPO / "robots" / "paper.urdf").read_text()
+
+
+def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
+    from typer.testing import CliRunner
+
+    from rehabpm.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid_distributed.toml"),
+                                 "--group", "nope", "--duration", "1"])  # fmt: skip
+    assert result.exit_code != 0 and "no group 'nope'" in result.output
+    result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid.toml"),
+                                 "--group", "loop", "--duration", "1"])  # fmt: skip
+    assert result.exit_code != 0 and "no [distributed] section" in result.output

@@ -449,6 +449,23 @@ def twin_export(
     _stdout.print(f"wrote {out} (robot '{description.name}'; open with `python -m mujoco.viewer`)")
 
 
+@app.command()
+def urdf(
+    out: Annotated[
+        Path, typer.Option("--out", metavar="FILE", help="Where to write the URDF.")
+    ] = Path("robot.urdf"),
+    robot: RobotOption = None,
+) -> None:
+    """Write the robot's URDF (the tree rviz2 draws from /tf; robots/*.urdf are these)."""
+    from rehabpm.bridges.urdf import build_urdf
+
+    with _errors_to_exit():
+        description = _load_robot_description(robot)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(build_urdf(description), encoding="utf-8")
+    _stdout.print(f"wrote {out} (robot '{description.name}')")
+
+
 @app.command(cls=_NumbersCommand)
 def render(
     pose: Annotated[
