@@ -65,7 +65,7 @@ def test_the_example_has_two_groups_and_two_crossing_ports(plan):
     }  # fmt: skip
     assert [r.key for r in plan.inputs_of("loop")] == [r.key for r in plan.outputs_of("reference")]
     assert plan.inputs_of("reference") == [] and plan.outputs_of("loop") == []
-    assert (plan.spec.max_input_age_s, plan.spec.input_delay_s) == (0.1, 0.01)
+    assert (plan.spec.max_input_age_s, plan.spec.input_delay_s) == (0.1, 0.03)
     ik = next(r for r in plan.remote if r.key == "ik.q_ref")
     assert topic_of(plan.deployment.name, ik) == "rt/rehabpm/paper_pid_distributed/ik/q_ref"
 
@@ -172,8 +172,8 @@ def test_the_loop_group_gets_proxies_and_a_reference_timeout(plan):
         "reference": "RemoteInput_reference",
     }  # fmt: skip
     props = {c.name: c.properties for c in loop.spec.component}
-    assert props["ik"] == {"ports": ["q_ref"], "delay_s": 0.01}
-    assert props["reference"] == {"ports": ["pose_ref"], "delay_s": 0.01}
+    assert props["ik"] == {"ports": ["q_ref"], "delay_s": 0.03}
+    assert props["reference"] == {"ports": ["pose_ref"], "delay_s": 0.03}
     assert props["safety"]["reference_timeout_s"] == plan.spec.max_input_age_s == 0.1
     connections = {(c.source, c.target, c.kind, c.delayed) for c in loop.connections}
     original = {(c.source, c.target, c.kind, c.delayed) for c in plan.deployment.connections}
@@ -334,7 +334,7 @@ def test_playout_replays_the_sender_delay_behind_through_jitter(plan):
 
 def test_playout_interpolates_holds_when_starved_and_resumes(plan):
     """A latency off the period grid, and a transport that stalls for 30 ms."""
-    delay = plan.spec.input_delay_s
+    delay = 0.01  # shorter than the stall (the example's 30 ms would ride it out)
     start = EPOCH_NS / 1e9
     stall = (start + 0.400, start + 0.430)
     rows = transport(1000, latency_s=0.37 * PERIOD_S, seed=3, stall_s=stall)

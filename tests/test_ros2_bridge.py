@@ -207,8 +207,8 @@ def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
     from rehabpm.bridges.dds import LOOPBACK_CONFIG_XML
 
     path = REPO / "robots" / "cyclonedds_loopback.xml"
-    shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode")
-    assert shipped.replace("\n", "") == LOOPBACK_CONFIG_XML
+    shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode").replace("\n", "")
+    assert ET.canonicalize(shipped) == ET.canonicalize(LOOPBACK_CONFIG_XML)
     Domain(97, f"file://{path}")  # parses and configures (raises on a bad config)
 
 
