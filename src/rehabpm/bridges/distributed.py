@@ -570,18 +570,25 @@ class DistributedTransport:
                 raw = self.upstream_ends.read_new()
                 if raw is not None:
                     announced.update(json.loads(raw))
-                return senders <= {g for g, a in announced.items() if "start_at_ns" in a}
+                return senders <= {g for g, a in announced.items() if "start_at_wall_ns" in a}
 
             self._wait(all_announced, deadline, f"groups {sorted(senders)} to announce a start")
-            start_at = max(announced[g]["start_at_ns"] for g in senders) + round(
-                (spec.input_delay_s + START_MARGIN_S) * 1e9
-            )
+            # Announced on the wall clock (NTP-synchronised across hosts), started on this
+            # host's CLOCK_MONOTONIC: the same instant, converted here.
+            wall_minus_mono = time.time_ns() - time.monotonic_ns()
+            start_at = max(announced[g]["start_at_wall_ns"] for g in senders) - wall_minus_mono
+            start_at += round((spec.input_delay_s + START_MARGIN_S) * 1e9)
         else:
             start_at = time.monotonic_ns() + round(spec.start_lead_s * 1e9)
         self.start_at_ns = start_at
         executor.start_at_ns = start_at
         self.announce.write(
-            json.dumps({"start_at_ns": start_at, "ends_at_s": self.ends_at_s}).encode()
+            json.dumps(
+                {
+                    "start_at_wall_ns": start_at + time.time_ns() - time.monotonic_ns(),
+                    "ends_at_s": self.ends_at_s,
+                }
+            ).encode()
         )
         self._announced = announced
         # The loop prepares (components, real-time setup) while the senders count down to
@@ -803,11 +810,11 @@ class _Sidecar:
                             self.control.set_flag(UPSTREAM_FINISHED)
                         elif (
                             state.get("state") == "starting"
-                            and state["start_at_ns"] > time.monotonic_ns() - 1_000_000_000
+                            and state["start_at_wall_ns"] > time.time_ns() - 1_000_000_000
                         ):
                             # (An announcement of a start long past is another run's.)
                             upstream_ends[state["group"]] = {
-                                "start_at_ns": state["start_at_ns"],
+                                "start_at_wall_ns": state["start_at_wall_ns"],
                                 "ends_at_s": state.get("ends_at_s"),
                             }
                             self.upstream.write(json.dumps(upstream_ends).encode())
