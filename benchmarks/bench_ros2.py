@@ -9,6 +9,11 @@ shared and noisy: compare within one run of this script):
 3. ``bridge + flood``: the same, while that process publishes ``/pose_command``
    at 10 kHz (small moves around the home pose).
 
+The other process (``tests/ros2_peer.py``) stays off the loop's CPU, as the
+bridge's sidecar does: what is measured is what the bridge's handling of the
+traffic costs the loop, not what generating 10 kHz in Python costs this
+2-vCPU machine.
+
 For each: overruns, compute time p99 and wake-up latency p99 (median and worst
 over the repetitions), and for the bridge cases its latency (from the loop's
 cycle to the last DDS write of that state), the joint states received by the
@@ -54,6 +59,11 @@ def one_run(case: str, duration_s: float) -> dict:
         if case != "no bridge":
             attachments.append(Ros2Bridge(deployment, robot_of(deployment), Ros2Options()))
             flood = ["--flood-hz", str(FLOOD_HZ)] if case.endswith("flood") else []
+            # The other node stays off the loop's CPU, as another process on this host
+            # would be placed (on the real robot it is another machine).
+            flood += (
+                ["--avoid-cpu", str(deployment.activity.cpu)] if deployment.activity.cpu else []
+            )
             peer = subprocess.Popen(
                 [sys.executable, str(PEER), "--seconds", str(max(duration_s - 0.5, 0.5)),
                  "--out", str(out), *flood],

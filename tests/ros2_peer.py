@@ -38,7 +38,12 @@ def main() -> None:
     parser.add_argument("--flood-hz", type=float, default=0.0)
     parser.add_argument("--home", type=float, nargs=4, default=[0.0, 0.635, 0.0, 0.0])
     parser.add_argument("--commands", default="[]")
+    parser.add_argument("--avoid-cpu", type=int, default=None, help="Stay off this CPU.")
     args = parser.parse_args()
+    if args.avoid_cpu is not None:
+        from rehabpm.rt.shm import keep_off_cpu
+
+        keep_off_cpu(args.avoid_cpu)
     dp = participant(NetworkOptions(domain_id=args.domain))
     readers = {}
     for topic, cls in PUBLISHED_TOPICS.items():

@@ -542,6 +542,7 @@ class DistributedTransport:
             "ends_at_s": self.ends_at_s,
             "session": self.session,
             "priority": spec.transport_priority,
+            "loop_cpu": getattr(executor, "cpu", None),
         }
         path = self._workdir / "config.json"
         path.write_text(json.dumps(config))
@@ -844,6 +845,7 @@ class _Sidecar:
                 {
                     "error": error,
                     "sidecar_scheduling": self.realtime,
+                    "sidecar_affinity": getattr(self, "affinity", None),
                     "received": {
                         i["topic"]: n for (i, _), n in zip(self.inputs, self.received, strict=True)
                     },
@@ -876,10 +878,13 @@ def _sample(row: np.ndarray, seq: int) -> msg.PortSample:
 
 def main(argv: list[str]) -> None:
     """The sidecar of one group: ``python -m rehabpm.bridges.distributed CONFIG.json``."""
-    from rehabpm.rt.shm import ParentWatch
+    from rehabpm.rt.shm import ParentWatch, keep_off_cpu
 
     watch = ParentWatch()
-    sidecar = _Sidecar(json.loads(Path(argv[0]).read_text()))
+    config = json.loads(Path(argv[0]).read_text())
+    affinity = keep_off_cpu(config.get("loop_cpu"))
+    sidecar = _Sidecar(config)
+    sidecar.affinity = affinity
     sidecar.parent = watch
     sidecar.run()
 

@@ -253,6 +253,7 @@ class Ros2Bridge:
             "commands": self.commands.spec(), "acks": self.acks.spec(),
             "period_s": executor.period_s, "accepts_commands": accepts,
             "hold_pose": self.hold_pose, "report": str(self._workdir / "report.json"),
+            "loop_cpu": getattr(executor, "cpu", None),
         }  # fmt: skip
         config_path = self._workdir / "config.json"
         config_path.write_text(json.dumps(config))
@@ -466,6 +467,7 @@ class _Sidecar:
             "publish_late": self.publish_late,
             "forward_failures": self.forward_failures,
             "latency_us": _percentiles(self.latencies_ns),
+            "sidecar_affinity": getattr(self, "affinity", None),
             "commands": {**self.command_counts, "accepted_by_deployment": self.accepts_commands},
         }
         Path(self.config["report"]).write_text(json.dumps(report))
@@ -745,10 +747,13 @@ def joint_waypoints(message: msg.JointTrajectory) -> tuple[np.ndarray, np.ndarra
 
 def main(argv: list[str]) -> None:
     """The sidecar: ``python -m rehabpm.bridges.ros2 CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
-    from rehabpm.rt.shm import ParentWatch
+    from rehabpm.rt.shm import ParentWatch, keep_off_cpu
 
     watch = ParentWatch()
-    sidecar = _Sidecar(json.loads(Path(argv[0]).read_text()))
+    config = json.loads(Path(argv[0]).read_text())
+    affinity = keep_off_cpu(config.get("loop_cpu"))
+    sidecar = _Sidecar(config)
+    sidecar.affinity = affinity
     sidecar.parent = watch
     sidecar.run()
 

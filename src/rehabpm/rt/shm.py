@@ -33,7 +33,14 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-__all__ = ["ParentWatch", "SharedBlock", "SharedRing", "check_platform", "new_name"]
+__all__ = [
+    "ParentWatch",
+    "SharedBlock",
+    "SharedRing",
+    "check_platform",
+    "keep_off_cpu",
+    "new_name",
+]
 
 _HEADER = 8  # int64 slots
 _HEAD, _TAIL, _DROPPED, _FLAGS = 0, 1, 2, 3
@@ -74,6 +81,23 @@ class ParentWatch:
         import os
 
         return os.getppid() == self._parent
+
+
+def keep_off_cpu(cpu: int | None) -> str:
+    """Run this process on every CPU but ``cpu`` (the loop's): a sidecar then never
+    competes with the loop for its core or its caches. Says what took effect."""
+    import os
+
+    if cpu is None:
+        return "not asked (the loop has no CPU of its own)"
+    try:
+        others = set(os.sched_getaffinity(0)) - {int(cpu)}
+        if not others:
+            return f"not taken: CPU {cpu} is the only one"
+        os.sched_setaffinity(0, others)
+        return f"CPUs {sorted(others)} (the loop has CPU {cpu})"
+    except (OSError, AttributeError) as exc:
+        return f"not taken: {exc}"
 
 
 def new_name(prefix: str) -> str:
