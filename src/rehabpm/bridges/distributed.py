@@ -246,7 +246,7 @@ class _RemoteInputBase(Component):
             n = int(np.prod(spec.shape))
             history = np.zeros((HISTORY, 3 + n))  # sender's monotonic, received, its time, value
             self._ports.append(
-                [ring, self.output(spec.name), history, spec.dtype == "float64", n, 0, spec.shape]
+                [ring, self.output(spec.name), history, spec.dtype == "float64", 0, 0, spec.shape]
             )
         self._offset: float | None = None
         self._target_offset = 0.0
@@ -263,7 +263,7 @@ class _RemoteInputBase(Component):
         # This cycle on CLOCK_MONOTONIC (the executor's time from its epoch), s.
         now = _monotonic_now_s(self._clock)
         for entry in self._ports:
-            ring, out, history, interpolate, _, count, shape = entry
+            ring, out, history, interpolate, cursor, count, shape = entry
             rows = ring.drain()
             if rows.shape[0]:
                 for row in rows:  # one or a few per cycle
@@ -297,10 +297,14 @@ class _RemoteInputBase(Component):
             if self._hold_started is not None:
                 self.longest_hold_s = max(self.longest_hold_s, now - self._hold_started)
                 self._hold_started = None
-            k = count - 1
+            # The newest sample due: walk on from last cycle's (usually one step; tau only
+            # moves forward), never back past the history kept.
             oldest = max(count - HISTORY, 0)
-            while k > oldest and history[k % HISTORY][0] > tau:
-                k -= 1
+            k = max(cursor, oldest)
+            stamps = history[:, 0]
+            while k + 1 < count and stamps[(k + 1) % HISTORY] <= tau:
+                k += 1
+            entry[4] = k
             a = history[k % HISTORY]
             if a[0] > tau:
                 # Before every sample kept: the sender's first sample (it starts at rest)
