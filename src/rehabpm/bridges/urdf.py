@@ -44,7 +44,14 @@ import numpy as np
 
 from rehabpm.geometry import Geometry
 from rehabpm.kinematics import inverse_full, limb_frames
-from rehabpm.kinematics.limbs import R_F_0, R_M_4, RPU_DH, UPS_DH, spherical_mounts
+from rehabpm.kinematics.limbs import (
+    R_F_0,
+    R_M_4,
+    RPU_DH,
+    UPS_DH,
+    dh_row_at_zero,
+    spherical_mounts,
+)
 
 if TYPE_CHECKING:
     from rehabpm.robot import BodyInertia, Robot
@@ -129,16 +136,6 @@ def link_names() -> tuple[str, ...]:
 # --------------------------------------------------------------------------- #
 
 
-def _rz(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rx(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def _snap(values: np.ndarray) -> np.ndarray:
     """``values`` with round-off below :data:`_ZERO_BELOW` (and ``-0.0``) set to ``+0.0``."""
     values = np.asarray(values, dtype=float)
@@ -154,14 +151,6 @@ def _rpy(R: np.ndarray) -> np.ndarray:
         sign = 1.0 if pitch > 0.0 else -1.0
         return _snap([math.atan2(sign * R[0, 1], R[1, 1]), pitch, 0.0])
     return _snap([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
-
-
-def _dh_zero(row: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation of one DH row (eq. 1) with its joint variable at 0."""
-    alpha, a, d, theta = row
-    theta_c = 0.0 if theta == "q" else theta
-    d_c = 0.0 if d == "q" else d
-    return _rz(theta_c) @ _rx(alpha), np.array([a * math.cos(theta_c), a * math.sin(theta_c), d_c])
 
 
 def _quaternions_xyzw(R: np.ndarray) -> np.ndarray:
@@ -408,10 +397,10 @@ def _joint_origins(geometry: Geometry) -> dict[str, tuple[np.ndarray, np.ndarray
     for i in range(N_UPS):
         origins[f"ups{i + 1}_base_joint"] = (R_F_0, np.asarray(geometry.p_f_A0[i]))
         for j, row in enumerate(UPS_DH, start=1):
-            origins[f"q{i + 1}{j}"] = _dh_zero(row)
+            origins[f"q{i + 1}{j}"] = dh_row_at_zero(row)
     origins["rpu_base_joint"] = (R_F_0, geometry.p_f_R)
     for j, row in enumerate(RPU_DH, start=1):
-        origins[f"q4{j}"] = _dh_zero(row)
+        origins[f"q4{j}"] = dh_row_at_zero(row)
     # The platform link frame is {m}: T_3_m(q44) = H_4(q44) T_4_m, T_4_m = Ry(pi)^T
     # (the RPU chain's last frame sits at O_m, so T_4_m has no translation).
     R4, p4 = origins["q44"]
@@ -429,7 +418,7 @@ def _link_bodies(robot: Robot) -> dict[str, tuple[BodyInertia, np.ndarray | None
     inertia = robot.inertia
     bodies: dict[str, tuple[BodyInertia, np.ndarray | None]] = {
         "rpu_body": (inertia.rpu_body, None),
-        "rpu_rod": (inertia.rpu_rod, _dh_zero(RPU_DH[1])[0].T),
+        "rpu_rod": (inertia.rpu_rod, dh_row_at_zero(RPU_DH[1])[0].T),
         "platform": (inertia.platform, None),
     }
     for i in range(N_UPS):
@@ -444,7 +433,7 @@ _Visual = tuple[str, str, np.ndarray | None, tuple | np.ndarray, dict[str, float
 def _link_visuals(geometry: Geometry) -> dict[str, list[_Visual]]:
     """``(shape, material, R, p, size)`` of each link's pictures: the MJCF's capsules as
     cylinders, spheres at the universal crosses and the spherical joint centres."""
-    R2 = _dh_zero(RPU_DH[1])[0]
+    R2 = dh_row_at_zero(RPU_DH[1])[0]
     rod_axis = R2.T @ np.array([0.0, 0.0, 1.0])  # z_1 in the RPU rod's frame {2}
     radius_platform = 1.1 * float(np.max(np.linalg.norm(geometry.p_m_a, axis=1)))
     visuals: dict[str, list[_Visual]] = {

@@ -41,6 +41,7 @@ __all__ = [
     "UPS_DH",
     "JointCoordinates",
     "LimbFrames",
+    "dh_row_at_zero",
     "dh_transform",
     "inverse_full",
     "limb_frames",
@@ -106,6 +107,24 @@ def _chain(table: tuple, joints: np.ndarray) -> list[np.ndarray]:
 def _rx(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def dh_row_at_zero(row: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation of one DH row (eq. 1) with its joint variable at 0.
+
+    The body frames of the twin's MJCF and the links of the URDF are these.
+    """
+    alpha, a, d, theta = row
+    theta_c = 0.0 if theta == "q" else theta
+    d_c = 0.0 if d == "q" else d
+    R = _rz(theta_c) @ _rx(alpha)
+    p = np.array([a * math.cos(theta_c), a * math.sin(theta_c), d_c])
+    return R, p
 
 
 R_F_0 = _rx(_HALF_PI)

@@ -22,13 +22,12 @@ Geoms are for pictures only: no contacts, no mass (``inertiafromgeom=false``).
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
 
-from rehabpm.kinematics.limbs import R_F_0, R_M_4, RPU_DH, UPS_DH
+from rehabpm.kinematics.limbs import R_F_0, R_M_4, RPU_DH, UPS_DH, dh_row_at_zero
 from rehabpm.robot import BodyInertia, Robot
 
 __all__ = ["ModelOptions", "Names", "build_mjcf"]
@@ -113,26 +112,6 @@ def _quat(R: np.ndarray) -> np.ndarray:
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
     return q
-
-
-def _rz(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rx(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _dh_zero(row: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation of one DH row (eq. 1) with its joint variable at 0."""
-    alpha, a, d, theta = row
-    theta_c = 0.0 if theta == "q" else theta
-    d_c = 0.0 if d == "q" else d
-    R = _rz(theta_c) @ _rx(alpha)
-    p = np.array([a * math.cos(theta_c), a * math.sin(theta_c), d_c])
-    return R, p
 
 
 def _body(
@@ -226,17 +205,17 @@ def build_mjcf(robot: Robot, options: ModelOptions | None = None) -> str:
         base = ET.SubElement(
             world, "body", name=f"ups{limb}_base", pos=_fmt(g.p_f_A0[i]), quat=_fmt(_quat(R_F_0))
         )
-        R1, p1 = _dh_zero(UPS_DH[0])
+        R1, p1 = dh_row_at_zero(UPS_DH[0])
         cross = _body(
             base, f"ups{limb}_cross", R1, p1, row=UPS_DH[0], joint=Names.ups_joint(limb, 1)
         )
-        R2, p2 = _dh_zero(UPS_DH[1])
+        R2, p2 = dh_row_at_zero(UPS_DH[1])
         housing = _body(
             cross, f"ups{limb}_body", R2, p2, row=UPS_DH[1], joint=Names.ups_joint(limb, 2),
             inertial=inertia.ups_body[i],
         )  # fmt: skip
         _capsule(housing, 0.0, 0.45, 0.035, "0.2 0.35 0.65 1")
-        R3, p3 = _dh_zero(UPS_DH[2])
+        R3, p3 = dh_row_at_zero(UPS_DH[2])
         rod = _body(
             housing, Names.ups_rod(limb), R3, p3, row=UPS_DH[2], joint=Names.ups_joint(limb, 3),
             inertial=inertia.ups_rod,
@@ -248,11 +227,11 @@ def build_mjcf(robot: Robot, options: ModelOptions | None = None) -> str:
     rpu_base = ET.SubElement(
         world, "body", name="rpu_base", pos=_fmt(g.p_f_R), quat=_fmt(_quat(R_F_0))
     )
-    R1, p1 = _dh_zero(RPU_DH[0])
+    R1, p1 = dh_row_at_zero(RPU_DH[0])
     rpu_body = _body(rpu_base, "rpu_body", R1, p1, row=RPU_DH[0], joint=Names.rpu_joint(1),
                      inertial=inertia.rpu_body)  # fmt: skip
     _capsule(rpu_body, 0.0, 0.40, 0.04, "0.2 0.35 0.65 1")
-    R2, p2 = _dh_zero(RPU_DH[1])
+    R2, p2 = dh_row_at_zero(RPU_DH[1])
     # The rod's data are given with z along the leg, which is z_1 (the slide
     # axis): in the rod's DH frame {2} that frame has orientation R2^T.
     rod = _body(rpu_body, "rpu_rod", R2, p2, row=RPU_DH[1], joint=Names.rpu_joint(2),
@@ -262,10 +241,10 @@ def build_mjcf(robot: Robot, options: ModelOptions | None = None) -> str:
         rod, "geom", type="capsule", fromto=f"{_fmt(-0.5 * rod_axis)} 0 0 0", size="0.02",
         rgba="0.8 0.8 0.82 1", contype="0", conaffinity="0", group="1",
     )  # fmt: skip
-    R3, p3 = _dh_zero(RPU_DH[2])
+    R3, p3 = dh_row_at_zero(RPU_DH[2])
     cross = _body(rod, "rpu_cross", R3, p3, row=RPU_DH[2], joint=Names.rpu_joint(3))
     # The platform body frame is {m}: T_4_m = T_m_4^{-1} = Ry(pi) after row 4.
-    R4, p4 = _dh_zero(RPU_DH[3])
+    R4, p4 = dh_row_at_zero(RPU_DH[3])
     platform = _body(
         cross, Names.PLATFORM, R4 @ R_M_4.T, p4, row=RPU_DH[3], joint=Names.rpu_joint(4),
         inertial=inertia.platform,
