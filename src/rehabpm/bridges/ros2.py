@@ -201,21 +201,14 @@ class Ros2Bridge:
     name = "ros2"
 
     def __init__(self, deployment, robot, options: Ros2Options | None = None) -> None:
-        from rehabpm.components.recorder import SIGNALS, WIDTH, Tap
-        from rehabpm.rt import ConnectionSpec, DeploymentError
+        from rehabpm.components.recorder import WIDTH, Tap, wiring
 
         self.options = options or Ros2Options()
         self.options.network.resolved_domain()  # a bad ROS_DOMAIN_ID is refused before the run
         self.robot = robot
-        wiring = deployment.extra.get("recording")
-        if not isinstance(wiring, dict) or set(wiring) != set(SIGNALS):
-            raise DeploymentError(
-                f"{deployment.source}: --ros2 publishes the signals of [recording], which must "
-                f"map each of {list(SIGNALS)} to an output 'component.port' (got {wiring!r})"
-            )
         self.width = WIDTH
         self.tap = Tap("ros2_tap")
-        self.connections = [ConnectionSpec(src, f"ros2_tap.{sig}") for sig, src in wiring.items()]
+        self.connections = wiring(deployment, "ros2_tap", "--ros2 publishes its signals")
         self.hold_pose = [float(v) for v in robot.geometry.home_pose]
         for c in deployment.spec.component:
             if c.type == "ExternalReference" and c.properties.get("start_pose") is not None:

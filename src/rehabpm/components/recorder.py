@@ -26,6 +26,23 @@ COLUMNS = ("time_s", *SIGNALS, *TRUTH)
 WIDTH = 1 + 4 * (len(SIGNALS) + len(TRUTH))
 
 
+def wiring(deployment, sink: str, why: str = "[recording]"):
+    """Connections from the outputs ``deployment``'s ``[recording]`` names to ``sink``'s inputs.
+
+    Raises:
+        DeploymentError: ``[recording]`` does not map each of :data:`SIGNALS` to an output.
+    """
+    from rehabpm.rt import ConnectionSpec, DeploymentError
+
+    spec = deployment.extra.get("recording")
+    if not isinstance(spec, dict) or set(spec) != set(SIGNALS):
+        raise DeploymentError(
+            f"{deployment.source}: {why}: [recording] must map each of {list(SIGNALS)} to an "
+            f"output 'component.port' (got {spec!r})"
+        )
+    return [ConnectionSpec(source, f"{sink}.{signal}") for signal, source in spec.items()]
+
+
 def column(name: str) -> slice:
     """Columns of ``name`` in a row (``time_s`` is column 0)."""
     if name == "time_s":

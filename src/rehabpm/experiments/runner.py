@@ -295,16 +295,9 @@ class _Recording:
     def __init__(
         self, deployment: Deployment, twin, robot: Robot, duration_s: float, period_s: float
     ):
-        from rehabpm.components.recorder import SIGNALS, WIDTH, Recorder
-        from rehabpm.rt import ConnectionSpec
+        from rehabpm.components.recorder import WIDTH, Recorder, wiring
         from rehabpm.rt.handoff import SnapshotRing
 
-        wiring = deployment.extra.get("recording")
-        if not isinstance(wiring, dict) or set(wiring) != set(SIGNALS):
-            raise DeploymentError(
-                f"{deployment.source}: [recording] must map each of {list(SIGNALS)} to an output "
-                f"'component.port' (got {wiring!r})"
-            )
         self.robot = robot
         # Room for the whole run up to 60 s of rows: a writer that falls behind
         # makes the loop drop rows (counted), never wait.
@@ -312,9 +305,7 @@ class _Recording:
         self.ring = SnapshotRing(rows, WIDTH)
         self.twin = twin
         self.component = Recorder("recorder")
-        self.connections = [
-            ConnectionSpec(source, f"recorder.{signal}") for signal, source in wiring.items()
-        ]
+        self.connections = wiring(deployment, "recorder", "recording")
         self.writer = None
         self.safety_log = None
 
