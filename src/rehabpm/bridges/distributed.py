@@ -47,13 +47,10 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
@@ -61,6 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
+from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
 from rehabpm.rt import Component, Deployment, DeploymentError, PortSpec
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 
@@ -504,8 +502,7 @@ class DistributedTransport:
         self.upstream_ends = SharedBlock(new_name("end"), 1 << 12, create=True)
         self.announce = SharedBlock(new_name("ann"), 1 << 10, create=True)
         self.ends_at_s = ends_at_s
-        self._workdir = Path(tempfile.mkdtemp(prefix="rehabpm_node_"))
-        self._process: subprocess.Popen | None = None
+        self._sidecar = Sidecar("rehabpm.bridges.distributed", f"group {group!r}'s DDS sidecar")
         self._stop = threading.Event()
         self._watch: threading.Thread | None = None
         self.startup: dict[str, Any] = {}
@@ -548,14 +545,7 @@ class DistributedTransport:
             "priority": spec.transport_priority,
             "loop_cpu": getattr(executor, "cpu", None),
         }
-        path = self._workdir / "config.json"
-        path.write_text(json.dumps(config))
-        self._stderr = open(self._workdir / "stderr.txt", "wb")  # closed at stop
-        self._process = subprocess.Popen(
-            [sys.executable, "-m", "rehabpm.bridges.distributed", str(path)],
-            stdout=subprocess.DEVNULL,
-            stderr=self._stderr,
-        )
+        self._sidecar.start(config)
         t0 = time.monotonic()
         deadline = t0 + spec.startup_timeout_s
         self._wait(lambda: self.control.flag(READY), deadline, "its DDS sidecar to start")
@@ -607,19 +597,11 @@ class DistributedTransport:
         self._watch.start()
 
     def _wait(self, condition, deadline: float, what: str) -> None:
-        while not condition():
-            if self._process.poll() is not None:
-                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
-                self._shutdown_sidecar()
-                self._close_rings()
-                raise RuntimeError(f"group {self.group!r}: the DDS sidecar ended: {error}")
-            if time.monotonic() > deadline:
-                self._shutdown_sidecar()
-                self._close_rings()
-                raise RuntimeError(
-                    f"group {self.group!r}: waited {self.plan.spec.startup_timeout_s} s for {what}"
-                )
-            time.sleep(0.005)
+        try:
+            self._sidecar.wait_for(condition, deadline, what)
+        except SidecarError as exc:
+            self._close_rings()
+            raise RuntimeError(f"group {self.group!r}: {exc}") from None
 
     def _watch_upstream(self) -> None:
         # A sender that ends normally: end normally too (not a stale-input stop), once
@@ -646,25 +628,14 @@ class DistributedTransport:
 
     def _shutdown_sidecar(self) -> dict:
         self.control.set_flag(CLOSED)
-        report: dict = {}
-        if self._process is not None:
-            try:
-                self._process.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait()
-                report["error"] = "the DDS sidecar did not stop within 10 s: killed"
+        killed = self._sidecar.finish(10.0)
         raw = self.report_block.read_new()
-        if raw:
-            report = {**json.loads(raw), **report}
-        elif self._process is not None and self._process.returncode:
-            report["error"] = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
-        stderr = getattr(self, "_stderr", None)
-        if stderr is not None and not stderr.closed:
-            stderr.close()
-        import shutil
-
-        shutil.rmtree(self._workdir, ignore_errors=True)
+        report = json.loads(raw) if raw else {}
+        if killed:
+            report["error"] = killed
+        elif not raw and self._sidecar.process is not None and self._sidecar.process.returncode:
+            report["error"] = self._sidecar.stderr_tail()
+        self._sidecar.close()
         return report
 
     def stop(self) -> dict:
@@ -882,15 +853,7 @@ def _sample(row: np.ndarray, seq: int) -> msg.PortSample:
 
 def main(argv: list[str]) -> None:
     """The sidecar of one group: ``python -m rehabpm.bridges.distributed CONFIG.json``."""
-    from rehabpm.rt.shm import ParentWatch, keep_off_cpu
-
-    watch = ParentWatch()
-    config = json.loads(Path(argv[0]).read_text())
-    affinity = keep_off_cpu(config.get("loop_cpu"))
-    sidecar = _Sidecar(config)
-    sidecar.affinity = affinity
-    sidecar.parent = watch
-    sidecar.run()
+    sidecar_main(argv, _Sidecar)
 
 
 if __name__ == "__main__":

@@ -52,9 +52,7 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -65,6 +63,7 @@ import numpy as np
 
 from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, latest_only_qos, participant, ros2_qos
+from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 
 __all__ = [
@@ -220,10 +219,9 @@ class Ros2Bridge:
         from rehabpm.trajectories import Hold
 
         self.inbox = SharedReferenceInbox(self.commands, self.acks, Hold(self.hold_pose))
-        self._process: subprocess.Popen | None = None
+        self._sidecar = Sidecar("rehabpm.bridges.ros2", "the ROS 2 bridge")
         self._stop = threading.Event()
         self._status_thread: threading.Thread | None = None
-        self._workdir = Path(tempfile.mkdtemp(prefix="rehabpm_ros2_"))
 
     # -- the run's attachment protocol ------------------------------------------------------
 
@@ -239,33 +237,26 @@ class Ros2Bridge:
         self.executor = executor
         graph = executor.graph
         accepts = any(isinstance(c, ExternalReference) for c in graph.order)
-        config = {
+        self._write_status()
+        self._sidecar.start({
             "robot": str(self.robot.source),
             "options": {**asdict(self.options), "network": self.options.network.describe()},
             "ring": self.ring.spec(), "status": self.status.spec(),
             "commands": self.commands.spec(), "acks": self.acks.spec(),
             "period_s": executor.period_s, "accepts_commands": accepts,
-            "hold_pose": self.hold_pose, "report": str(self._workdir / "report.json"),
+            "hold_pose": self.hold_pose, "report": str(self._sidecar.report_path),
             "loop_cpu": getattr(executor, "cpu", None),
-        }  # fmt: skip
-        config_path = self._workdir / "config.json"
-        config_path.write_text(json.dumps(config))
-        self._write_status()
-        self._stderr = open(self._workdir / "stderr.txt", "wb")  # closed at stop
-        self._process = subprocess.Popen(
-            [sys.executable, "-m", "rehabpm.bridges.ros2", str(config_path)],
-            stdout=subprocess.DEVNULL, stderr=self._stderr,
-        )  # fmt: skip
-        deadline = time.monotonic() + self.options.startup_timeout_s
-        while not self.ring.flag(READY):
-            if self._process.poll() is not None or time.monotonic() > deadline:
-                self._stderr.flush()
-                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
-                self._kill()
-                for block in (self.ring, self.status, self.commands, self.acks):
-                    block.close()
-                raise RuntimeError(f"the ROS 2 bridge did not start: {error or 'timeout'}")
-            time.sleep(0.02)
+        })  # fmt: skip
+        try:
+            self._sidecar.wait_for(
+                lambda: self.ring.flag(READY),
+                time.monotonic() + self.options.startup_timeout_s,
+                "its DDS entities",
+            )
+        except SidecarError:
+            for block in (self.ring, self.status, self.commands, self.acks):
+                block.close()
+            raise
         self._status_thread = threading.Thread(
             target=self._status_loop, name="rehabpm-ros2-status", daemon=True
         )
@@ -277,21 +268,12 @@ class Ros2Bridge:
             self._status_thread.join()
         self._write_status(final=True)
         self.ring.set_flag(CLOSED)
-        report: dict = {"error": None}
-        if self._process is not None:
-            try:
-                self._process.wait(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                self._kill()
-                report["error"] = "the ROS 2 bridge did not stop within 15 s: killed"
-            path = self._workdir / "report.json"
-            if path.is_file():
-                killed = report["error"]
-                report = json.loads(path.read_text())
-                report["error"] = report.get("error") or killed
-            elif report["error"] is None:
-                error = (self._workdir / "stderr.txt").read_text(errors="replace")[-2000:]
-                report["error"] = f"the ROS 2 bridge ended without a report: {error}"
+        killed = self._sidecar.finish(15.0)
+        report = self._sidecar.read_report()
+        if report is None:
+            report = {"error": killed or f"the ROS 2 bridge ended without a report: "
+                                         f"{self._sidecar.stderr_tail()}"}  # fmt: skip
+        report["error"] = report.get("error") or killed
         report["rows_offered"] = self.ring.offered
         report["rows_dropped"] = self.ring.dropped
         report.setdefault("commands", {}).update(
@@ -299,23 +281,8 @@ class Ros2Bridge:
         )
         for block in (self.ring, self.status, self.commands, self.acks):
             block.close()
-        self._cleanup()
+        self._sidecar.close()
         return report
-
-    def _kill(self) -> None:
-        if self._process is not None and self._process.poll() is None:
-            self._process.kill()
-            self._process.wait()
-        self._cleanup()
-
-    def _cleanup(self) -> None:
-        import shutil
-
-        stderr = getattr(self, "_stderr", None)
-        if stderr is not None and not stderr.closed:
-            stderr.close()
-        if self._process is None or self._process.poll() is not None:
-            shutil.rmtree(self._workdir, ignore_errors=True)
 
     def _status_loop(self) -> None:
         # First the clock's epoch, as soon as the loop has started (the sidecar stamps with it).
@@ -740,15 +707,7 @@ def joint_waypoints(message: msg.JointTrajectory) -> tuple[np.ndarray, np.ndarra
 
 def main(argv: list[str]) -> None:
     """The sidecar: ``python -m rehabpm.bridges.ros2 CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
-    from rehabpm.rt.shm import ParentWatch, keep_off_cpu
-
-    watch = ParentWatch()
-    config = json.loads(Path(argv[0]).read_text())
-    affinity = keep_off_cpu(config.get("loop_cpu"))
-    sidecar = _Sidecar(config)
-    sidecar.affinity = affinity
-    sidecar.parent = watch
-    sidecar.run()
+    sidecar_main(argv, _Sidecar)
 
 
 if __name__ == "__main__":
