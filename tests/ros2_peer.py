@@ -49,10 +49,7 @@ def main() -> None:
     for topic, cls in PUBLISHED_TOPICS.items():
         qos = ros2_qos(100)
         if topic == "/robot_description":
-            from cyclonedds.core import Policy, Qos
-
-            qos = Qos(Policy.Reliability.Reliable(0), Policy.Durability.TransientLocal,
-                      Policy.History.KeepLast(1))  # fmt: skip
+            qos = ros2_qos(1, transient_local=True)
         readers[topic] = DataReader(dp, Topic(dp, msg.dds_topic(topic), cls, qos=qos), qos=qos)
     command = DataWriter(dp, Topic(dp, "rt/pose_command", msg.PoseStamped, qos=ros2_qos()),
                          qos=ros2_qos())  # fmt: skip

@@ -137,10 +137,14 @@ def test_every_urdf_link_is_on_tf_and_every_joint_on_joint_states(session):
 
 
 def test_the_urdf_sent_is_the_robots(session):
+    from rehabpm.bridges.mcap import typestore
+
     _, peer, _, _ = session
     assert peer["/robot_description"]["count"] == 1
+    cdr = bytes.fromhex(peer["/robot_description"]["first_cdr_hex"][0])
+    received = typestore().deserialize_cdr(cdr, "std_msgs/msg/String").data
     robot = robot_of(load_deployment(ROS2_DEPLOYMENT))
-    assert build_urdf(robot) == (REPO / "robots" / "paper.urdf").read_text()
+    assert received == build_urdf(robot) == (REPO / "robots" / "paper.urdf").read_text()
 
 
 def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(session):
@@ -235,3 +239,20 @@ def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
     result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid.toml"),
                                  "--group", "loop", "--duration", "1"])  # fmt: skip
     assert result.exit_code != 0 and "no [distributed] section" in result.output
+
+
+def test_a_run_that_fails_before_starting_releases_the_bridges_shared_memory(tmp_path):
+    import os
+
+    from rehabpm.bridges.ros2 import Ros2Bridge
+    from rehabpm.rt import DeploymentError
+
+    deployment = load_deployment(ROS2_DEPLOYMENT)
+    bridge = Ros2Bridge(deployment, robot_of(deployment))
+    names = [b.name for b in (bridge.ring, bridge.status, bridge.commands, bridge.acks)]
+    assert all(os.path.exists(f"/dev/shm/{n}") for n in names)
+    with pytest.raises(DeploymentError, match="no component named 'nope'"):
+        # Refused before anything starts: the bridge never started, yet lets go.
+        run_deployment(deployment, duration_s=1.0, properties={"nope": {}},
+                       attachments=[bridge], record=False)  # fmt: skip
+    assert not any(os.path.exists(f"/dev/shm/{n}") for n in names)

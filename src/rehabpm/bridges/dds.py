@@ -143,8 +143,11 @@ def participant(options: NetworkOptions | None = None):
         return dp
 
 
-def ros2_qos(depth: int = 10, *, reliable: bool = True):
-    """ROS 2's default profile: reliable, volatile, keep last ``depth``, XCDR1 data."""
+def ros2_qos(depth: int = 10, *, reliable: bool = True, transient_local: bool = False):
+    """ROS 2's default profile: reliable, volatile, keep last ``depth``, XCDR1 data.
+
+    ``transient_local``: a late reader still gets the last ``depth`` samples (ROS 2's
+    "latched" topics, e.g. ``/robot_description``)."""
     from cyclonedds.core import Policy, Qos
     from cyclonedds.util import duration
 
@@ -155,7 +158,7 @@ def ros2_qos(depth: int = 10, *, reliable: bool = True):
     )
     return Qos(
         reliability,
-        Policy.Durability.Volatile,
+        Policy.Durability.TransientLocal if transient_local else Policy.Durability.Volatile,
         Policy.History.KeepLast(depth),
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )

@@ -262,16 +262,17 @@ class _RemoteInputBase(Component):
         now = _monotonic_now_s(self._clock)
         for entry in self._ports:
             ring, out, history, interpolate, cursor, count, shape = entry
-            rows = ring.drain()
-            if rows.shape[0]:
-                for row in rows:  # one or a few per cycle
-                    history[count % HISTORY] = row
-                    count += 1
-                entry[5] = count
-                # Received minus sent, both on the wall: the clocks' offset (0 on one
-                # host) plus the transport's latency. The smallest seen is the best
-                # estimate of the offset; a late loop cycle does not enter it.
-                lag = float(np.min(rows[:, 1] - rows[:, 0]))
+            # New samples straight into the history (one or a few per cycle, no allocation).
+            # Received minus sent, both on the wall: the clocks' offset (0 on one host)
+            # plus the transport's latency. The smallest seen is the best estimate of the
+            # offset; a late loop cycle does not enter it.
+            lag = math.inf
+            while ring.pop_into(history[count % HISTORY]):
+                row = history[count % HISTORY]
+                count += 1
+                lag = min(lag, row[1] - row[0])
+            entry[5] = count
+            if lag < math.inf:
                 if self._offset is None:
                     self._offset = self._target_offset = lag
                 elif lag < self._target_offset:
@@ -669,6 +670,11 @@ class DistributedTransport:
         self._close_rings()
         return report
 
+    def close(self) -> None:
+        """Release the shared memory (closing twice does nothing)."""
+        self._close_rings()
+        self._sidecar.close()
+
     def _close_rings(self) -> None:
         for ring in (
             *self.rings.values(), self.control, self.report_block, self.upstream_ends,
@@ -699,7 +705,6 @@ class _Sidecar:
         self.latency_ns: list[int] = []
 
     def run(self) -> None:
-        from cyclonedds.core import Policy, Qos
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
@@ -728,11 +733,7 @@ class _Sidecar:
                 DataReader(dp, Topic(dp, i["topic"], msg.PortSample, qos=qos), qos=qos)
                 for i, _ in self.inputs
             ]
-            state_qos = Qos(
-                Policy.Reliability.Reliable(0),
-                Policy.Durability.TransientLocal,
-                Policy.History.KeepLast(8),
-            )
+            state_qos = ros2_qos(8, transient_local=True)
             node_topic = Topic(
                 dp,
                 topic_of(self.config["deployment"], None, self.config.get("session", "")),

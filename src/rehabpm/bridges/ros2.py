@@ -254,13 +254,18 @@ class Ros2Bridge:
                 "its DDS entities",
             )
         except SidecarError:
-            for block in (self.ring, self.status, self.commands, self.acks):
-                block.close()
+            self.close()
             raise
         self._status_thread = threading.Thread(
             target=self._status_loop, name="rehabpm-ros2-status", daemon=True
         )
         self._status_thread.start()
+
+    def close(self) -> None:
+        """Release the shared memory (closing twice does nothing)."""
+        for block in (self.ring, self.status, self.commands, self.acks):
+            block.close()
+        self._sidecar.close()
 
     def stop(self) -> dict:
         self._stop.set()
@@ -279,9 +284,7 @@ class Ros2Bridge:
         report.setdefault("commands", {}).update(
             {"adopted": self.inbox.adopted, "late": self.inbox.late}
         )
-        for block in (self.ring, self.status, self.commands, self.acks):
-            block.close()
-        self._sidecar.close()
+        self.close()
         return report
 
     def _status_loop(self) -> None:
@@ -369,7 +372,6 @@ class _Sidecar:
         self._last_row_s = -math.inf
 
     def _writers(self) -> None:
-        from cyclonedds.core import Policy, Qos
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
@@ -379,11 +381,7 @@ class _Sidecar:
         for topic, cls in PUBLISHED_TOPICS.items():
             qos = ros2_qos(100) if topic == "/tf" else ros2_qos()
             if topic == "/robot_description":
-                qos = Qos(
-                    Policy.Reliability.Reliable(0), Policy.Durability.TransientLocal,
-                    Policy.History.KeepLast(1),
-                    Policy.DataRepresentation(use_cdrv0_representation=True),
-                )  # fmt: skip
+                qos = ros2_qos(1, transient_local=True)
             self.writers[topic] = DataWriter(
                 dp, Topic(dp, msg.dds_topic(topic), cls, qos=qos), qos=qos
             )

@@ -154,6 +154,6 @@ class ExternalReference(Component):
             else:
                 inbox.late += 1
         if self._attached and now >= self.trajectory.start_s:
-            self.trajectory.previous = None  # what came before is past: let it go
+            self.trajectory.detach(now)  # what came before is past: let it go
             self._attached = False
         self._out.write(self.trajectory.pose(now))

@@ -144,74 +144,89 @@ def run_deployment(
     ``attachments`` join the run from outside the loop (the ROS 2 bridge, the
     transport of a distributed deployment): each has ``extras()`` (components
     and connections), ``resources()``, ``start(executor)`` and ``stop() -> dict``,
-    whose result goes into the summary under its ``name``.
+    whose result goes into the summary under its ``name``, and ``close()``, which
+    releases what it holds if the run ends before it started.
     """
     from rehabpm.twin import Twin
 
-    deployment = path if isinstance(path, Deployment) else load_deployment(path)
-    for name, values in (properties or {}).items():
-        deployment = deployment.with_properties(name, values)
-    robot = robot_of(deployment)
-    extra_components, extra_connections = [], []
-    for attachment in attachments:
-        components, connections = attachment.extras()
-        extra_components.extend(components)
-        extra_connections.extend(connections)
-    if twin is None:
-        types = [deployment.registry[c.type] for c in deployment.spec.component]
-        types += [type(c) for c in extra_components]
-        needs_cards = any(set(cls.requires) & set(CARD_RESOURCES) for cls in types)
-        twin = Twin(robot, seed=seed) if needs_cards else None
-    activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
-    record = out_dir is not None if record is None else record
-    recording = (
-        _Recording(deployment, twin, robot, duration_s, activity_spec.period_s) if record else None
-    )
-    if recording is not None:
-        components, connections = recording.extras()
-        extra_components.extend(components)
-        extra_connections.extend(connections)
-    graph = deployment.build(extra_components, extra_connections)
-    if context is not None:
-        context["graph"] = graph
-    tracking = deployment.extra.get("tracking", {})
-    trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
-    from rehabpm.components.safety import Homing, SafetyLog
+    try:
+        deployment = path if isinstance(path, Deployment) else load_deployment(path)
+        for name, values in (properties or {}).items():
+            deployment = deployment.with_properties(name, values)
+        robot = robot_of(deployment)
+        extra_components, extra_connections = [], []
+        for attachment in attachments:
+            components, connections = attachment.extras()
+            extra_components.extend(components)
+            extra_connections.extend(connections)
+        if twin is None:
+            types = [deployment.registry[c.type] for c in deployment.spec.component]
+            types += [type(c) for c in extra_components]
+            needs_cards = any(set(cls.requires) & set(CARD_RESOURCES) for cls in types)
+            twin = Twin(robot, seed=seed) if needs_cards else None
+        activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
+        record = out_dir is not None if record is None else record
+        recording = (
+            _Recording(deployment, twin, robot, duration_s, activity_spec.period_s)
+            if record
+            else None
+        )
+        if recording is not None:
+            components, connections = recording.extras()
+            extra_components.extend(components)
+            extra_connections.extend(connections)
+        graph = deployment.build(extra_components, extra_connections)
+        if context is not None:
+            context["graph"] = graph
+        tracking = deployment.extra.get("tracking", {})
+        trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
+        from rehabpm.components.safety import Homing, SafetyLog
 
-    if homing is None:
-        # The twin starts at rest at the park (home) pose: the operator confirms it.
-        homing = Homing()
-        homing.confirm_park_pose()
-    safety_log = SafetyLog()
-    resources: dict[str, Any] = {"robot": robot, "homing": homing, "safety_log": safety_log}
-    if twin is not None:
-        resources.update({
-            "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio,
-            "current_sense": twin.current_sense,
-        })  # fmt: skip
-    for attachment in attachments:
-        resources.update(attachment.resources())
-    if "reference_inbox" not in resources:
-        from rehabpm.components.reference import ReferenceInbox
+        if homing is None:
+            # The twin starts at rest at the park (home) pose: the operator confirms it.
+            homing = Homing()
+            homing.confirm_park_pose()
+        safety_log = SafetyLog()
+        resources: dict[str, Any] = {"robot": robot, "homing": homing, "safety_log": safety_log}
+        if twin is not None:
+            resources.update({
+                "encoder": twin.encoder, "dac": twin.dac, "dio": twin.dio,
+                "current_sense": twin.current_sense,
+            })  # fmt: skip
+        for attachment in attachments:
+            resources.update(attachment.resources())
+        if "reference_inbox" not in resources:
+            from rehabpm.components.reference import ReferenceInbox
 
-        resources["reference_inbox"] = ReferenceInbox()  # nobody sends: an ExternalReference holds
-    if recording is not None:
-        resources.update(recording.resources())
-        recording.safety_log = safety_log
-    activity = activity_spec
-    use_realtime = activity.executor == "realtime" if realtime is None else realtime
-    plant = twin if plant_hook is None or twin is None else _HookedPlant(twin, plant_hook)
-    common = {"period_s": activity.period_s, "plant": plant, "resources": resources, "trace": trace}
-    if use_realtime:
-        executor = RealtimeExecutor(
-            graph, **common, priority=activity.priority, cpu=activity.cpu,
-            lock_memory=activity.lock_memory, overrun_policy=OverrunPolicy(activity.overrun_policy),
-            fault_after=activity.fault_after, spin_s=activity.spin_s,
-        )  # fmt: skip
-    else:
-        executor = LockstepExecutor(graph, **common)
-    if recording is not None:
-        recording.start(Path(out_dir) / "recording" if out_dir is not None else None)
+            resources["reference_inbox"] = (
+                ReferenceInbox()
+            )  # nobody sends: an ExternalReference holds
+        if recording is not None:
+            resources.update(recording.resources())
+            recording.safety_log = safety_log
+        activity = activity_spec
+        use_realtime = activity.executor == "realtime" if realtime is None else realtime
+        plant = twin if plant_hook is None or twin is None else _HookedPlant(twin, plant_hook)
+        common = {
+            "period_s": activity.period_s,
+            "plant": plant,
+            "resources": resources,
+            "trace": trace,
+        }
+        if use_realtime:
+            executor = RealtimeExecutor(
+                graph, **common, priority=activity.priority, cpu=activity.cpu,
+                lock_memory=activity.lock_memory,
+                overrun_policy=OverrunPolicy(activity.overrun_policy),
+                fault_after=activity.fault_after, spin_s=activity.spin_s,
+            )  # fmt: skip
+        else:
+            executor = LockstepExecutor(graph, **common)
+        if recording is not None:
+            recording.start(Path(out_dir) / "recording" if out_dir is not None else None)
+    except BaseException:
+        _close(attachments)  # they hold shared memory; none of them started
+        raise
     started = []
     attached: dict[str, Any] = {}
     try:
@@ -223,6 +238,7 @@ def run_deployment(
         recorded = recording.stop() if recording is not None else None
         for attachment in reversed(started):
             attached[attachment.name] = attachment.stop()
+        _close([a for a in attachments if a not in started])
     summary = summarise(deployment, result, tracking, twin)
     summary.update(attached)
     summary["fault_time_s"] = result.simulated_s if result.status == "fault" else None
@@ -335,6 +351,11 @@ class _Recording:
         report = self.writer.stop()
         report["rows_offered"] = self.ring.offered
         return report
+
+
+def _close(attachments) -> None:
+    for attachment in attachments:
+        attachment.close()
 
 
 class _HookedPlant:

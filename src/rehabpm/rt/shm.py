@@ -167,6 +167,8 @@ class SharedRing:
 
     def drain(self, max_rows: int | None = None) -> np.ndarray:
         """A copy of the pending rows (up to ``max_rows``), oldest first; frees their slots."""
+        if max_rows is not None and max_rows < 0:
+            raise ValueError(f"SharedRing.drain: max_rows must be >= 0, got {max_rows}")
         h = self._header
         tail = int(h[_TAIL])
         n = int(h[_HEAD]) - tail
@@ -182,6 +184,17 @@ class SharedRing:
             out = np.concatenate((self._rows[start:], self._rows[: end - self._capacity]))
         h[_TAIL] = tail + n  # free after the copy
         return out
+
+    def pop_into(self, out: np.ndarray) -> bool:
+        """Copy the oldest pending row into ``out`` (preallocated, ``width`` values) and free
+        its slot; ``False`` if none is pending. No allocation: for the real-time side."""
+        h = self._header
+        tail = int(h[_TAIL])
+        if int(h[_HEAD]) == tail:
+            return False
+        out[:] = self._rows[tail % self._capacity]
+        h[_TAIL] = tail + 1  # free after the copy
+        return True
 
     # -- flags and counters ------------------------------------------------------------------
 
