@@ -170,3 +170,46 @@ def test_without_a_timeout_a_held_reference_is_not_a_fault(robot):
     assert bench.log.events == []
     assert bench.mode is SafetyMode.RUN
     np.testing.assert_array_equal(bench.q_ref_safe, bench.home_q)
+
+
+def _sinusoid(t: float, home_q: np.ndarray) -> np.ndarray:
+    """A smooth joint reference: 0.04 m/s peak, 0.4 m/s^2 peak (within the limits)."""
+    return home_q + 0.004 * (1.0 - np.cos(10.0 * t)) * np.array([1.0, 0.8, 0.6, 1.0])
+
+
+@pytest.mark.parametrize("gap_cycles", [2, 30, 78, 95])
+def test_a_smooth_reference_after_a_gap_is_not_an_acceleration_fault(robot, gap_cycles):
+    """A late sender: the input holds, then goes on at the sender's present (latest value).
+
+    The first speed after the gap is the mean over the gap; its difference to the
+    next one is an acceleration over half the two intervals (the finite difference
+    on uneven steps), not over one period: that would read 2-6 m/s^2 here.
+    """
+    bench = Bench(robot, reference_timeout_s=0.1)
+    q = bench.home_q.copy()
+    for cycle in range(1500):
+        t = bench.clock.now_s + PERIOD_S
+        q_ref = _sinusoid(t, bench.home_q)
+        renewed = not 700 <= cycle < 700 + gap_cycles  # the sender stalls at 0.7 s
+        bench.step(q, q_ref if renewed else None)
+        q = q + 0.2 * (bench.q_ref_safe - q)  # the joints follow, with a 5 ms lag
+    assert bench.log.events == []
+    assert bench.mode is SafetyMode.RUN
+
+
+def test_an_acceleration_across_a_gap_is_still_judged(robot):
+    """Out at 0.05 m/s, back at 0.05 m/s, a 50 ms gap at the turn: about 2 m/s^2 (> 1)."""
+    bench = Bench(robot, reference_timeout_s=0.1)
+    speed = np.array([0.05, 0.0, 0.0, 0.0])
+    q_ref = bench.home_q.copy()
+    for cycle in range(400):
+        if cycle < 200:
+            q_ref = bench.home_q + speed * (cycle * PERIOD_S)
+        elif cycle == 250:
+            q_ref = q_ref - speed * PERIOD_S  # the turn, hidden in the gap
+        elif cycle > 250:
+            q_ref = q_ref - speed * PERIOD_S
+        renewed = not 200 <= cycle < 250
+        bench.step(bench.q_ref_safe if cycle else bench.home_q, q_ref.copy() if renewed else None)
+    assert [e.code for e in bench.log.events] == [FaultCode.REFERENCE_ACCELERATION_LIMIT]
+    assert "m/s^2 > 1.0 m/s^2" in bench.log.events[0].message

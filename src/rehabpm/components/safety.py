@@ -379,6 +379,7 @@ class SafetyMonitor(Component):
         self._q_prev: list[float] | None = None
         self._ref_prev: list[float] | None = None
         self._vref_prev: list[float] | None = None
+        self._T_prev = 0.0  # the interval of _vref_prev, s
         self._hold: list[float] | None = None
         self._stop_started = 0.0
         self._ref_new_t = self._clock.now_s
@@ -537,10 +538,13 @@ class SafetyMonitor(Component):
                     FaultCode.REFERENCE_VELOCITY_LIMIT,
                     f"reference speed of q[{k}] {abs(vref[k]):.4f} m/s > {lim.vref_max[k]} m/s",
                 )
-            if vref_prev is not None and T < 1.5 * self._clock.period_s:
-                # (After a held reference the speed is checked over the gap; an
-                # acceleration across a gap is not defined, so it is not judged.)
-                aref = (vref[k] - vref_prev[k]) / T
+            if vref_prev is not None:
+                # Each speed is a mean over its own interval (after a held reference,
+                # over the gap): their difference is an acceleration over half the two
+                # intervals, the finite difference on uneven steps (one period when
+                # every sample is new). Over T alone, a smooth reference resumed after
+                # a 30 ms gap would read several m/s^2.
+                aref = (vref[k] - vref_prev[k]) / (0.5 * (T + self._T_prev))
                 if abs(aref) > lim.aref_max[k]:
                     self._fault(
                         FaultCode.REFERENCE_ACCELERATION_LIMIT,
@@ -549,6 +553,7 @@ class SafetyMonitor(Component):
                     )
         if ref_prev is not None:
             self._vref_prev = vref
+            self._T_prev = T
         self._ref_prev = q_ref
 
     # -- reactions ----------------------------------------------------------- #
