@@ -597,6 +597,9 @@ def run(
                 TimeElapsedColumn(),
                 console=_stderr,
                 transient=True,
+                # No refresh thread of its own: the executor's waiting thread draws it,
+                # as a helper of the loop (rt.realtime.helper_setup).
+                auto_refresh=False,
             ) as bar:
                 task = bar.add_task(f"running {deployment.name}", total=duration, info="")
 
@@ -609,6 +612,7 @@ def run(
                             f"compute {stats.last_compute_ns / 1e3:6.1f} µs, "
                             f"max {stats.max_compute_ns / 1e3:6.1f} µs, overruns {stats.overruns}"
                         ),
+                        refresh=True,
                     )
 
                 result = run_deployment(

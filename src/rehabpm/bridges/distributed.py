@@ -60,6 +60,7 @@ from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
 from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
 from rehabpm.rt import Component, Deployment, DeploymentError, PortSpec
+from rehabpm.rt.realtime import helper_setup
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 
 __all__ = [
@@ -607,6 +608,8 @@ class DistributedTransport:
     def _watch_upstream(self) -> None:
         # A sender that ends normally: end normally too (not a stale-input stop), once
         # the last sample it announced has been replayed, or when it says it finished.
+        # A helper of the loop (rt.realtime.helper_setup: it takes the GIL every 5 ms).
+        helper_setup(self.executor.priority, self.executor.cpu).apply_scheduling()
         proxies = [c for c in self.executor.graph.order if isinstance(c, _RemoteInputBase)]
         last = self.executor.period_s * 1.5
         announced = dict(getattr(self, "_announced", {}))

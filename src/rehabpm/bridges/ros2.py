@@ -64,6 +64,7 @@ import numpy as np
 from rehabpm.bridges import ros2_msgs as msg
 from rehabpm.bridges.dds import NetworkOptions, latest_only_qos, participant, ros2_qos
 from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
+from rehabpm.rt.realtime import helper_setup
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 
 __all__ = [
@@ -288,6 +289,10 @@ class Ros2Bridge:
         return report
 
     def _status_loop(self) -> None:
+        # A helper of the loop (rt.realtime.helper_setup: it takes the GIL).
+        helper_setup(
+            getattr(self.executor, "priority", None), getattr(self.executor, "cpu", None)
+        ).apply_scheduling()
         # First the clock's epoch, as soon as the loop has started (the sidecar stamps with it).
         while self.executor.clock.monotonic_epoch_ns is None and not self._stop.wait(0.005):
             pass

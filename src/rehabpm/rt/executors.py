@@ -33,7 +33,7 @@ import numpy as np
 
 from rehabpm.rt.component import ComponentError, ComponentState
 from rehabpm.rt.graph import Graph
-from rehabpm.rt.realtime import RealtimeSetup, sleep_until_ns
+from rehabpm.rt.realtime import RealtimeSetup, helper_setup, sleep_until_ns
 from rehabpm.rt.stats import CycleStatistics
 
 __all__ = [
@@ -341,20 +341,32 @@ class RealtimeExecutor(Executor):
         # switch interval (5 ms by default) before the loop can take it back.
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        # This thread waits for the loop and reports progress: a helper of the loop
+        # (realtime.helper_setup: a normal-class thread asking for the GIL would make
+        # the loop wait on the fair scheduler).
+        helper = helper_setup(self.priority, self.cpu)
+        helper_report = helper.apply_scheduling()
         thread = threading.Thread(
             target=self._loop, args=(n, outcome), name="rehabpm-rt", daemon=True
         )
-        thread.start()
         try:
+            thread.start()
             while thread.is_alive():
-                thread.join(progress_interval_s)
+                thread.join(progress_interval_s if progress is not None else None)
                 if progress is not None:
                     progress(self.statistics, self.clock.now_s)
         finally:
+            helper.undo()
             sys.setswitchinterval(switch_interval)
-        outcome.setdefault("setup", {})["gil_switch_interval"] = {
+        setup = outcome.setdefault("setup", {})
+        setup["gil_switch_interval"] = {
             "taken": True,
             "detail": f"sys.setswitchinterval({GIL_SWITCH_INTERVAL_S}) during the run",
+        }
+        setup["waiting_thread"] = {
+            "taken": helper_report["sched_fifo"]["taken"],
+            "detail": f"{helper_report['sched_fifo']['detail']}; "
+            f"{helper_report['affinity']['detail']}",
         }
         if "error" in outcome:
             raise outcome["error"]

@@ -20,7 +20,7 @@ import gc
 import os
 import time
 
-__all__ = ["RealtimeSetup", "sleep_until_ns"]
+__all__ = ["RealtimeSetup", "helper_priority", "helper_setup", "sleep_until_ns"]
 
 _CLOCK_MONOTONIC = 1
 _TIMER_ABSTIME = 1
@@ -89,10 +89,16 @@ class RealtimeSetup:
         self.report["gc_frozen"] = {"taken": True, "detail": "gc.freeze() and gc.disable()"}
         return self.report
 
+    def apply_scheduling(self) -> dict[str, dict]:
+        """Only the priority and the CPU, for a helper thread (:func:`helper_setup`)."""
+        self.report = {"sched_fifo": self._sched_fifo(), "affinity": self._affinity()}
+        return self.report
+
     def undo(self) -> None:
-        if self._gc_was_enabled:
-            gc.enable()
-        gc.unfreeze()
+        if "gc_frozen" in self.report:
+            if self._gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
         if self._locked and _LIBC is not None:
             _LIBC.munlockall()
         if self._old_policy is not None:
@@ -151,3 +157,26 @@ class RealtimeSetup:
             return {"taken": False, "detail": f"mlockall refused: {os.strerror(errno)}"}
         self._locked = True
         return {"taken": True, "detail": "mlockall(MCL_CURRENT | MCL_FUTURE)"}
+
+
+def helper_priority(loop_priority: int | None) -> int | None:
+    """The ``SCHED_FIFO`` priority of a helper thread of a loop at ``loop_priority``."""
+    return None if loop_priority is None else max(int(loop_priority) - 1, 1)
+
+
+def helper_setup(loop_priority: int | None, cpu: int | None) -> RealtimeSetup:
+    """Scheduling for another Python thread of a real-time loop's process.
+
+    Such a thread (the executor's waiting thread with its progress, a bridge's
+    status writer, a distributed group's watcher) runs ``SCHED_FIFO`` one below
+    the loop, on the loop's CPU. Why: CPython hands the GIL over by a forced
+    switch, in which the holder drops it and then waits until the thread that
+    asked for it has taken it. An asker of the normal class waits for the fair
+    scheduler, among every other normal task: the loop then waits too, for
+    milliseconds and, on this shared 2-CPU machine under load, for up to 100 ms
+    (docs/performance.md). On the loop's CPU, one below it, the helper runs as
+    soon as the loop waits, and nothing but the loop preempts it while it holds
+    the GIL. Call :meth:`RealtimeSetup.apply_scheduling` on the helper thread
+    itself; nothing is taken when the loop has no priority.
+    """
+    return RealtimeSetup(priority=helper_priority(loop_priority), cpu=cpu, lock_memory=False)
