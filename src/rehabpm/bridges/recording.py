@@ -36,7 +36,15 @@ from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped, types
 from rehabpm.components.recorder import WIDTH, column
 from rehabpm.kinematics import forward
 
-__all__ = ["FRAME_ID", "JOINT_NAMES", "TOPICS", "RecordingWriter", "pose_quaternion"]
+__all__ = [
+    "FRAME_ID",
+    "JOINT_NAMES",
+    "TOPICS",
+    "EventMailbox",
+    "RecorderProcess",
+    "RecordingWriter",
+    "pose_quaternion",
+]
 
 JOINT_NAMES = ("q13", "q23", "q33", "q42")
 FRAME_ID = "base"
@@ -90,10 +98,15 @@ class RecordingWriter:
         """Set (once) if writing failed; the loop's recorder then stops the run."""
         self._bag: Ros2BagWriter | None = None
 
-    def start(self) -> None:
+    def open(self) -> None:
+        """Create the bag (its directory and first segment)."""
         self._bag = Ros2BagWriter(
             self.directory, TOPICS, segment_duration_s=self.segment_duration_s
         )
+
+    def start(self) -> None:
+        """Open the bag and write on a thread of this process (lockstep runs)."""
+        self.open()
         self._thread = threading.Thread(target=self._run, name="rehabpm-recorder", daemon=True)
         self._thread.start()
 
@@ -102,6 +115,9 @@ class RecordingWriter:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
+        return self.report()
+
+    def report(self) -> dict:
         return {
             "error": self.error_text,
             "rows_written": self.rows_written,
@@ -112,10 +128,19 @@ class RecordingWriter:
         }
 
     def _run(self) -> None:
+        self.write_until(self._stop.wait)
+
+    def write_until(self, stopped) -> None:
+        """Drain every ``poll_s`` until ``stopped(poll_s)`` is true, then what is left; close.
+
+        A failure is kept in :attr:`error_text` (the loop's recorder then stops the run).
+        """
         try:
-            while not self._stop.wait(self.poll_s):
+            while not stopped(self.poll_s):
                 self._write(self.ring.drain())
             self._write(self.ring.drain())
+            # Events after the last row (the run's last cycle): at their own stamps.
+            self._write_events(up_to_s=math.inf)
         except BaseException as exc:  # reported by stop() and error_text
             self._error = exc
             self.error_text = f"{type(exc).__name__}: {exc}"
@@ -182,3 +207,254 @@ class RecordingWriter:
                 )
                 bag.write(topic, stamp, message)
             self.rows_written += 1
+
+
+# --------------------------------------------------------------------------- #
+# Real-time runs: the writer in a process of its own
+# --------------------------------------------------------------------------- #
+#
+# A writer thread in the loop's process asks for the GIL every few
+# microseconds of its work; each such switch makes the loop wait, and under
+# load for as long as the fair scheduler keeps the writer off a CPU
+# (rt.realtime.helper_setup). A real-time run's recorder therefore offers its
+# rows to a shared-memory ring (rt.shm.SharedRing) and a sidecar process
+# ``python -m rehabpm.bridges.recording CONFIG`` writes the bag.
+
+READY, CLOSED, FAILED = 1, 0, 2
+"""Flag bits of the row ring: the sidecar is writing / the run ended / writing failed."""
+
+_HEADER_BYTES = 8
+
+
+class EventMailbox:
+    """Safety events from the loop's process to the recorder's, one shared slot each.
+
+    The loop's side (:meth:`forward`, from the ``Recorder`` every cycle: one
+    length comparison unless an event came) writes each new event of the
+    ``SafetyLog`` into the next slot: its header as JSON, then its flight
+    recorder as float64 bytes. An event is logged once per fault code and run,
+    so one slot per code is enough; the sidecar's side (:attr:`events`) reads
+    the slots in order.
+    """
+
+    def __init__(self, slots: int, flight_rows: int, *, names: list[str] | None = None) -> None:
+        from rehabpm.components.safety import FLIGHT_COLUMNS
+        from rehabpm.rt.shm import SharedBlock, new_name
+
+        self.flight_rows = int(flight_rows)
+        self.capacity = 4096 + 8 * self.flight_rows * len(FLIGHT_COLUMNS)
+        create = names is None
+        names = names or [new_name("event") for _ in range(slots)]
+        self.slots = []
+        try:
+            for name in names:
+                self.slots.append(SharedBlock(name, self.capacity, create=create))
+        except BaseException:
+            self.close()
+            raise
+        self.log = None
+        """The loop's ``SafetyLog`` (set before the run, on the loop's side)."""
+        self.sent = 0
+        self.not_sent = 0
+        self._received: list[_ReceivedEvent] = []
+
+    def spec(self) -> dict:
+        return {"names": [b.name for b in self.slots], "flight_rows": self.flight_rows}
+
+    @classmethod
+    def attach(cls, spec: dict) -> EventMailbox:
+        return cls(len(spec["names"]), spec["flight_rows"], names=spec["names"])
+
+    # -- the loop's side ------------------------------------------------------------------
+
+    def forward(self) -> None:
+        """Send the events logged since the last call (on a fault only: allocates then)."""
+        log = self.log
+        if log is None or len(log.events) <= self.sent + self.not_sent:
+            return
+        for event in log.events[self.sent + self.not_sent :]:
+            if self.sent >= len(self.slots):
+                self.not_sent += 1
+                continue
+            data = np.ascontiguousarray(event.flight_recorder[-self.flight_rows :], dtype=float)
+            header = json.dumps({**event.to_dict(), "_shape": list(data.shape)}).encode()
+            if len(header) > 4096 - _HEADER_BYTES:  # a message of several kB: cut it
+                header = json.dumps({**event.to_dict(), "message": event.message[:1000],
+                                     "_shape": list(data.shape)}).encode()  # fmt: skip
+            payload = np.empty(_HEADER_BYTES + len(header) + data.nbytes, dtype=np.uint8)
+            payload[:_HEADER_BYTES] = np.frombuffer(np.int64(len(header)).tobytes(), dtype=np.uint8)
+            payload[_HEADER_BYTES : _HEADER_BYTES + len(header)] = np.frombuffer(
+                header, dtype=np.uint8
+            )
+            payload[_HEADER_BYTES + len(header) :] = data.view(np.uint8).ravel()
+            self.slots[self.sent].write(payload)
+            self.sent += 1
+
+    # -- the sidecar's side ---------------------------------------------------------------
+
+    @property
+    def events(self) -> list[_ReceivedEvent]:
+        """The events received so far, in the order they were logged."""
+        while len(self._received) < len(self.slots):
+            raw = self.slots[len(self._received)].read_new()
+            if raw is None:
+                break
+            n = int(np.frombuffer(raw[:_HEADER_BYTES], dtype=np.int64)[0])
+            header = json.loads(raw[_HEADER_BYTES : _HEADER_BYTES + n])
+            shape = tuple(header.pop("_shape"))
+            data = np.frombuffer(raw[_HEADER_BYTES + n :], dtype=float).reshape(shape)
+            self._received.append(_ReceivedEvent(header, data))
+        return self._received
+
+    def close(self) -> None:
+        for block in self.slots:
+            block.close()
+
+
+class _ReceivedEvent:
+    """A safety event as the recorder's process received it (what the bag needs of it)."""
+
+    def __init__(self, header: dict, flight_recorder: np.ndarray) -> None:
+        self.header = header
+        self.time_s = float(header["time_s"])
+        self.flight_recorder = flight_recorder
+
+    def to_dict(self, *, with_data: bool = False) -> dict:
+        from rehabpm.components.safety import FLIGHT_COLUMNS
+
+        out = dict(self.header)
+        if with_data:
+            out["flight_recorder_columns"] = list(FLIGHT_COLUMNS)
+            out["flight_recorder"] = self.flight_recorder.tolist()
+        return out
+
+
+class RecorderProcess:
+    """The run's side of a recorder sidecar: the shared ring, the events, the process."""
+
+    def __init__(self, rows: int, period_s: float, robot) -> None:
+        from rehabpm.bridges.sidecar import Sidecar
+        from rehabpm.components.recorder import WIDTH
+        from rehabpm.components.safety import FaultCode
+        from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+
+        self.robot = robot
+        self.ring = SharedRing(new_name("rec"), rows, WIDTH, create=True)
+        try:
+            self.status = SharedBlock(new_name("recst"), 4096, create=True)
+            self.mailbox = EventMailbox(len(FaultCode), max(round(1.0 / period_s), 1))
+        except BaseException:
+            self.ring.close()
+            raise
+        self._sidecar = Sidecar("rehabpm.bridges.recording", "the recorder")
+        self._error: str | None = None
+        self._checks = 0
+
+    def start(self, directory: Path, loop_cpu: int | None, timeout_s: float = 60.0) -> None:
+        import time
+
+        self._sidecar.start({
+            "robot": str(self.robot.source), "directory": str(directory),
+            "ring": self.ring.spec(), "status": self.status.spec(),
+            "events": self.mailbox.spec(), "report": str(self._sidecar.report_path),
+            "loop_cpu": loop_cpu,
+        })  # fmt: skip
+        self._sidecar.wait_for(
+            lambda: self.ring.flag(READY) or self.ring.flag(FAILED),
+            time.monotonic() + timeout_s,
+            "its bag",
+        )
+        failure = self.health()
+        if failure is not None:
+            raise RuntimeError(f"recording: {failure}")
+
+    def health(self) -> str | None:
+        """``None`` while the sidecar writes; else why not (read by the loop's recorder).
+
+        Every cycle: one flag; every 256th: whether the process still runs."""
+        if self._error is not None:
+            return self._error
+        if self.ring.flag(FAILED):
+            raw = self.status.read_new()
+            self._error = raw.decode(errors="replace") if raw else "the recorder failed"
+            return self._error
+        self._checks += 1
+        if self._checks & 255 == 0 and self._sidecar.process.poll() is not None:
+            code = self._sidecar.process.returncode
+            self._error = f"the recorder process ended (exit code {code})"
+        return self._error
+
+    def stop(self) -> dict:
+        """Hand over the last events, close the ring, wait for the bag; the counts."""
+        self.mailbox.forward()
+        self.ring.set_flag(CLOSED)
+        killed = self._sidecar.finish(60.0)
+        report = self._sidecar.read_report() or {
+            "error": killed or f"the recorder ended without a report: {self._sidecar.stderr_tail()}"
+        }
+        report["error"] = report.get("error") or killed
+        report["rows_offered"] = self.ring.offered
+        report["rows_dropped"] = self.ring.dropped
+        report["safety_events_not_sent"] = self.mailbox.not_sent
+        report["process"] = "sidecar"
+        self.close()
+        return report
+
+    def close(self) -> None:
+        self._sidecar.kill()
+        for block in (self.ring, self.status, self.mailbox):
+            block.close()
+        self._sidecar.close()
+
+
+class _Sidecar:
+    def __init__(self, config: dict) -> None:
+        from rehabpm.robot import Robot
+        from rehabpm.rt.shm import SharedBlock, SharedRing
+
+        self.config = config
+        self.ring = SharedRing.attach(config["ring"])
+        self.status = SharedBlock.attach(config["status"])
+        self.mailbox = EventMailbox.attach(config["events"])
+        self.writer = RecordingWriter(
+            config["directory"],
+            self.ring,
+            Robot.load(config["robot"]).geometry,
+            events=self.mailbox,
+        )
+
+    def run(self) -> None:
+        import time
+
+        writer = self.writer
+        try:
+            writer.open()
+        except BaseException as exc:
+            writer.error_text = f"{type(exc).__name__}: {exc}"
+        else:
+            self.ring.set_flag(READY)
+
+            def stopped(poll_s: float) -> bool:
+                time.sleep(poll_s)
+                # The run closed the ring, or it is gone (killed: then so are we, by
+                # PR_SET_PDEATHSIG, unless that came too late).
+                return self.ring.flag(CLOSED) or not self.parent.alive()
+
+            writer.write_until(stopped)
+        if writer.error_text is not None:
+            self.status.write(writer.error_text.encode()[:4096])
+            self.ring.set_flag(FAILED)
+        report = writer.report()
+        report["sidecar_affinity"] = getattr(self, "affinity", None)
+        del report["rows_dropped"]  # the run counts them (the producer's side)
+        Path(self.config["report"]).write_text(json.dumps(report))
+        for block in (self.ring, self.status, self.mailbox):
+            block.close()
+
+
+if __name__ == "__main__":
+    import sys
+
+    from rehabpm.bridges.sidecar import sidecar_main
+
+    sidecar_main(sys.argv[1:], _Sidecar)

@@ -2,9 +2,12 @@
 
 The loop never waits on recording: each cycle packs one row (the executor's
 time, the connected signals, the twin's truth when a ``truth`` resource is
-given) and offers it to a :class:`~rehabpm.rt.handoff.SnapshotRing`. A full
-ring drops the row and counts it. Writing the rows to a file happens on
-another thread (:mod:`rehabpm.bridges.recording`), which drains the ring.
+given) and offers it to a bounded ring. A full ring drops the row and counts
+it. Writing the rows to a file (:mod:`rehabpm.bridges.recording`) happens on
+another thread in a lockstep run (a :class:`~rehabpm.rt.handoff.SnapshotRing`)
+and in another process in a real-time run (a shared-memory
+:class:`~rehabpm.rt.shm.SharedRing`; the safety events go along through a
+``recording_events`` resource).
 
 Row layout (``COLUMNS``): ``time_s``, then four values each of ``q`` (m,
 measured), ``v`` (m/s, estimated), ``q_ref`` (m), ``u`` (V), ``pose_ref``
@@ -70,6 +73,9 @@ class Recorder(Component):
             return False
         self._truth = self.resources.get("truth") if self.with_truth else None
         self._health = self.resources.get("recording_health") if self.with_truth else None
+        # A recorder in another process gets the safety events through shared memory.
+        events = self.resources.get("recording_events") if self.with_truth else None
+        self._forward_events = events.forward if events is not None else None
         self._clock = self.resources["clock"]
         self._row = np.full(WIDTH, np.nan)
         self._truth_row = np.full(12, np.nan)
@@ -83,6 +89,8 @@ class Recorder(Component):
             if failure is not None:
                 # The run's record is lost from here on: stop the run (fault handling).
                 raise RuntimeError(f"recording failed: {failure}")
+        if self._forward_events is not None:
+            self._forward_events()
         row = self._row
         row[0] = self._clock.now_s
         for port, cols in self._ports:

@@ -149,6 +149,7 @@ def run_deployment(
     """
     from rehabpm.twin import Twin
 
+    recording = None
     try:
         deployment = path if isinstance(path, Deployment) else load_deployment(path)
         for name, values in (properties or {}).items():
@@ -166,11 +167,13 @@ def run_deployment(
             twin = Twin(robot, seed=seed) if needs_cards else None
         activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
         record = out_dir is not None if record is None else record
-        recording = (
-            _Recording(deployment, twin, robot, duration_s, activity_spec.period_s)
-            if record
-            else None
-        )
+        use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
+        in_process = not (use_realtime and out_dir is not None)
+        recording = None
+        if record:
+            recording = _Recording(
+                deployment, twin, robot, duration_s, activity_spec.period_s, in_process=in_process
+            )
         if recording is not None:
             components, connections = recording.extras()
             extra_components.extend(components)
@@ -205,7 +208,6 @@ def run_deployment(
             resources.update(recording.resources())
             recording.safety_log = safety_log
         activity = activity_spec
-        use_realtime = activity.executor == "realtime" if realtime is None else realtime
         plant = twin if plant_hook is None or twin is None else _HookedPlant(twin, plant_hook)
         common = {
             "period_s": activity.period_s,
@@ -223,9 +225,14 @@ def run_deployment(
         else:
             executor = LockstepExecutor(graph, **common)
         if recording is not None:
-            recording.start(Path(out_dir) / "recording" if out_dir is not None else None)
+            recording.start(
+                Path(out_dir) / "recording" if out_dir is not None else None,
+                loop_cpu=activity.cpu if use_realtime else None,
+            )
     except BaseException:
         _close(attachments)  # they hold shared memory; none of them started
+        if recording is not None:
+            recording.close()
         raise
     started = []
     attached: dict[str, Any] = {}
@@ -306,10 +313,22 @@ def summarise(deployment: Deployment, result: RunResult, tracking: dict, twin) -
 
 
 class _Recording:
-    """The recorder component, its hand-off ring and the writer thread of one run."""
+    """The recorder component, its hand-off ring and its writer, for one run.
+
+    The writer is a thread of this process in a lockstep run, and a process of
+    its own in a real-time run (``in_process=False``): a thread there would make
+    the loop wait for the GIL (:mod:`rehabpm.bridges.recording`).
+    """
 
     def __init__(
-        self, deployment: Deployment, twin, robot: Robot, duration_s: float, period_s: float
+        self,
+        deployment: Deployment,
+        twin,
+        robot: Robot,
+        duration_s: float,
+        period_s: float,
+        *,
+        in_process: bool = True,
     ):
         from rehabpm.components.recorder import WIDTH, Recorder, wiring
         from rehabpm.rt.handoff import SnapshotRing
@@ -318,27 +337,47 @@ class _Recording:
         # Room for the whole run up to 60 s of rows: a writer that falls behind
         # makes the loop drop rows (counted), never wait.
         rows = min(round(duration_s / period_s) + 10, round(60.0 / period_s))
-        self.ring = SnapshotRing(rows, WIDTH)
+        self.process = None
+        if in_process:
+            self.ring = SnapshotRing(rows, WIDTH)
+        else:
+            from rehabpm.bridges.recording import RecorderProcess
+
+            self.process = RecorderProcess(rows, period_s, robot)
+            self.ring = self.process.ring
         self.twin = twin
         self.component = Recorder("recorder")
         self.connections = wiring(deployment, "recorder", "recording")
         self.writer = None
         self.safety_log = None
+        self.started = False
 
     def extras(self):
         return [self.component], self.connections
 
     def resources(self) -> dict:
-        return {
+        resources = {
             "recording_ring": self.ring,
             **({"truth": self.twin.actuated_truth} if self.twin is not None else {}),
-            "recording_health": lambda: None if self.writer is None else self.writer.error_text,
         }
+        if self.process is not None:
+            resources["recording_health"] = self.process.health
+            resources["recording_events"] = self.process.mailbox
+        else:
+            resources["recording_health"] = lambda: (
+                None if self.writer is None else self.writer.error_text
+            )
+        return resources
 
-    def start(self, directory: Path | None) -> None:
+    def start(self, directory: Path | None, loop_cpu: int | None = None) -> None:
         from rehabpm.bridges.recording import RecordingWriter
 
         if directory is None:
+            return
+        if self.process is not None:
+            self.process.mailbox.log = self.safety_log
+            self.process.start(directory, loop_cpu)
+            self.started = True
             return
         self.writer = RecordingWriter(
             directory, self.ring, self.robot.geometry, events=self.safety_log
@@ -346,11 +385,21 @@ class _Recording:
         self.writer.start()
 
     def stop(self) -> dict | None:
+        if self.process is not None:
+            if self.started:
+                return self.process.stop()
+            self.close()
+            return {"rows_offered": 0, "rows_dropped": 0}
         if self.writer is None:
             return {"rows_offered": self.ring.offered, "rows_dropped": self.ring.dropped}
         report = self.writer.stop()
         report["rows_offered"] = self.ring.offered
         return report
+
+    def close(self) -> None:
+        """Release the shared memory of a writer process that did not start."""
+        if self.process is not None and not self.started:
+            self.process.close()
 
 
 def _close(attachments) -> None:

@@ -1,0 +1,178 @@
+"""A real-time run's recorder writes its bag from a process of its own (docs/experiments.md).
+
+A writer thread in the loop's process makes the loop wait for the GIL; in a
+real-time run the ``Recorder`` offers its rows to shared memory and a sidecar
+process writes the bag. These tests show it records everything, carries the
+safety events with their flight recorder, stops the run when it dies, and
+leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rehabpm.bridges.mcap import bag_topics, read_bag
+from rehabpm.bridges.recording import EventMailbox
+from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent, SafetyLog
+from rehabpm.experiments.runner import run_deployment
+from tests_paths import PAPER_PID
+
+SIDECAR = "rehabpm.bridges.recording"
+
+
+def _sidecars() -> list[int]:
+    found = subprocess.run(["pgrep", "-f", SIDECAR], capture_output=True, text=True)
+    return [int(p) for p in found.stdout.split()]
+
+
+def _shm() -> set[str]:
+    return {n for n in os.listdir("/dev/shm") if n.startswith("rehabpm")}
+
+
+def _event(code: FaultCode, t: float, rows: int) -> SafetyEvent:
+    data = np.arange(rows * len(FLIGHT_COLUMNS), dtype=float).reshape(rows, -1) + t
+    return SafetyEvent(123 + rows, t, code, Reaction.PROTECTIVE, f"{code.name} at {t}", data)
+
+
+def test_the_mailbox_carries_events_in_order_with_their_flight_recorder():
+    sender = EventMailbox(3, 1000)
+    receiver = EventMailbox.attach(sender.spec())
+    try:
+        log = SafetyLog()
+        sender.log = log
+        sender.forward()
+        assert receiver.events == []
+        log.events.append(_event(FaultCode.EMERGENCY_STOP, 1.5, 1000))
+        log.events.append(_event(FaultCode.REFERENCE_STALE, 1.6, 400))  # shorter: early fault
+        sender.forward()
+        sender.forward()  # nothing new: nothing sent twice
+        received = receiver.events
+        assert [e.to_dict() for e in received] == [e.to_dict() for e in log.events]
+        for got, sent in zip(received, log.events, strict=True):
+            assert got.to_dict(with_data=True) == sent.to_dict(with_data=True)
+            np.testing.assert_array_equal(got.flight_recorder, sent.flight_recorder)
+        # More events than slots (one per fault code, so not in a run): counted, not lost
+        # silently, and the slots already sent stay as they were.
+        log.events.append(_event(FaultCode.ENCODER_JUMP, 1.7, 10))
+        log.events.append(_event(FaultCode.OVERLOAD, 1.8, 10))
+        sender.forward()
+        assert (sender.sent, sender.not_sent) == (3, 1)
+        assert [e.time_s for e in receiver.events] == [1.5, 1.6, 1.7]
+    finally:
+        receiver.close()
+        sender.close()
+
+
+def test_a_longer_flight_recorder_keeps_its_last_rows():
+    sender = EventMailbox(1, 100)
+    receiver = EventMailbox.attach(sender.spec())
+    try:
+        log = SafetyLog()
+        sender.log = log
+        log.events.append(_event(FaultCode.EMERGENCY_STOP, 2.0, 250))
+        sender.forward()
+        (got,) = receiver.events
+        np.testing.assert_array_equal(got.flight_recorder, log.events[0].flight_recorder[-100:])
+    finally:
+        receiver.close()
+        sender.close()
+
+
+@pytest.fixture(scope="module")
+def estop_run(tmp_path_factory):
+    """1.5 s on the wall clock, the emergency stop pressed at 1.0 s."""
+    out = tmp_path_factory.mktemp("realtime_recording")
+
+    def push(twin, t):
+        if t >= 1.0:
+            twin.press_emergency_stop()
+
+    before = _shm()
+    run = run_deployment(PAPER_PID, duration_s=1.5, realtime=True, out_dir=out, plant_hook=push)
+    return run, out, before
+
+
+def test_a_realtime_run_records_every_cycle_from_a_sidecar(estop_run):
+    run, out, _ = estop_run
+    recording = run.summary["recording"]
+    assert recording["process"] == "sidecar" and recording["error"] is None
+    cycles = run.summary["cycle"]["cycles"]
+    assert recording["rows_offered"] == cycles == recording["rows_written"] >= 1000
+    assert recording["rows_dropped"] == 0 and recording["forward_failures"] == 0
+    assert "the loop has CPU 1" in recording["sidecar_affinity"]
+    topics = bag_topics(out / "recording")
+    assert topics["/joint_states"] == ("sensor_msgs/msg/JointState", cycles)
+    assert topics["/pose_measured"][1] == cycles
+    stamps = [s for t, s, _ in read_bag(out / "recording") if t == "/joint_states"]
+    assert np.all(np.diff(stamps) == 1_000_000)
+    # The bag holds what the loop measured: the run's own trace of encoders.q.
+    positions = np.array(
+        [m.position for t, _, m in read_bag(out / "recording") if t == "/joint_states"]
+    )
+    np.testing.assert_array_equal(positions, run.result.trace["encoders.q"])
+
+
+def test_the_sidecar_gets_the_safety_event_and_its_flight_recorder(estop_run):
+    run, out, _ = estop_run
+    events = json.loads((out / "safety_events.json").read_text())
+    assert [e["code"] for e in events] == ["EMERGENCY_STOP"]
+    assert run.summary["recording"]["safety_events_written"] == 1
+    recorded = [(s, m) for t, s, m in read_bag(out / "recording") if t == "/safety/events"]
+    assert len(recorded) == 1
+    stamp, message = recorded[0]
+    assert stamp == round(events[0]["time_s"] * 1e9)
+    assert json.loads(message.data) == events[0]  # the same event, flight recorder included
+    assert len(events[0]["flight_recorder"]) == 1000
+
+
+def test_nothing_is_left_behind(estop_run):
+    run, _, before = estop_run
+    assert run.summary["twin_final"]["brakes_engaged"] == [True] * 4
+    assert _sidecars() == []
+    assert _shm() <= before
+
+
+def test_a_recorder_that_dies_stops_the_run(tmp_path):
+    killed = []
+
+    def kill_it() -> None:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not killed:
+            for pid in _sidecars():
+                if len(list(tmp_path.glob("recording/*.mcap"))) >= 3:  # two segments closed
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.05)
+
+    threading.Thread(target=kill_it, daemon=True).start()
+    run = run_deployment(PAPER_PID, duration_s=10.0, realtime=True, out_dir=tmp_path)
+    assert killed, "the recorder's process was not found"
+    s = run.summary
+    assert s["status"] == "fault"
+    assert "recording failed: the recorder process ended (exit code -9)" in s["fault"]
+    assert s["duration_s"] < 9.0  # stopped early, within 256 cycles of the death
+    assert s["twin_final"]["brakes_engaged"] == [True] * 4
+    assert s["twin_final"]["dac_volts"] == [0.0] * 4
+    assert s["recording"]["error"] is not None
+    # What was written before the kill is readable (closed one-second segments).
+    stamps = [t for topic, t, _ in read_bag(tmp_path / "recording") if topic == "/joint_states"]
+    assert len(stamps) >= 2000 and np.all(np.diff(stamps) == 1_000_000)
+
+
+def test_a_recorder_that_cannot_write_refuses_the_run(tmp_path):
+    (tmp_path / "recording").write_text("a file where the bag's folder would go")
+    before = _shm()
+    with pytest.raises(RuntimeError, match=r"recording: .*recording"):
+        run_deployment(PAPER_PID, duration_s=1.0, realtime=True, out_dir=tmp_path)
+    assert _sidecars() == []
+    assert _shm() <= before
+    assert not Path(tmp_path / "summary.json").exists()
