@@ -85,3 +85,17 @@ def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> No
     assert flood["bridge"]["commands"]["received"] <= 20 * 3.0 + 5
     assert flood["bridge"]["commands"]["accepted"] >= 1
     assert report["summary"]["flood_vs_bridge"]["compute_p99_ratio"] > 0
+
+
+def test_recording_benchmark_quick_run_records_from_both_writers(tmp_path: Path) -> None:
+    report = quick_run("bench_recording.py", tmp_path / "recording.json", timeout_s=300)
+    runs = {r["case"]: r for r in report["runs"]}
+    assert set(runs) == {"no recording", "writer thread", "writer process"}
+    for run in runs.values():
+        assert run["status"] == "completed" and run["cycles"] == 3000
+        assert run["wakeup_latency_us"]["samples"] == 3000
+    assert runs["no recording"]["rows_written"] is None
+    for case in ("writer thread", "writer process"):
+        assert runs[case]["recording_error"] is None
+        assert runs[case]["rows_written"] == 3000 and runs[case]["rows_dropped"] == 0
+    assert set(report["summary"]) == set(runs)  # no load in a quick run

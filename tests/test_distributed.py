@@ -111,15 +111,24 @@ def test_the_loop_replays_the_reference_at_a_constant_delay(movement_1):
     assert np.median(error) < 1e-6
 
 
+FREEZE_S = 0.07
+
+
 def test_killing_the_reference_process_holds_then_protective_stops(tmp_path):
     killed_at = {}
 
     def kill_reference(processes):
-        # Once the loop runs (its recording exists), let it track 2 s, then kill -9.
+        # Once the loop runs (its recording exists), let it track 2 s, then stall the
+        # reference process for FREEZE_S (SIGSTOP: a sender late by less than the age
+        # limit), let it go on for 2 s, then kill -9.
         deadline = time.monotonic() + 120
         while not (tmp_path / "loop").exists() and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(4.0)
+        time.sleep(2.0)
+        processes["reference"].send_signal(signal.SIGSTOP)
+        time.sleep(FREEZE_S)
+        processes["reference"].send_signal(signal.SIGCONT)
+        time.sleep(2.0)
         processes["reference"].send_signal(signal.SIGKILL)
         killed_at["t"] = time.monotonic()
 
@@ -129,6 +138,10 @@ def test_killing_the_reference_process_holds_then_protective_stops(tmp_path):
     loop = result["summaries"]["loop"]
     events = json.loads((tmp_path / "loop" / "safety_events.json").read_text())
     codes = [e["code"] for e in events]
+    # The stall made the loop hold (about FREEZE_S less the 30 ms playout delay) and
+    # then go on: neither stale nor, when the reference resumed, an acceleration fault.
+    # Only the kill stopped it.
+    assert loop["distributed"]["playout"]["ik"]["longest_hold_s"] >= FREEZE_S - 0.04
     assert codes == ["REFERENCE_STALE"], events
     assert events[0]["reaction"] == "PROTECTIVE"
     assert loop["safety"]["final_mode"] == "PROTECTIVE_STOP"

@@ -131,6 +131,7 @@ def run_deployment(
     plant_hook: Callable[[Any, float], None] | None = None,
     context: dict | None = None,
     attachments: Sequence[Any] = (),
+    recorder_process: bool | None = None,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
@@ -138,7 +139,9 @@ def run_deployment(
     ``properties`` merges properties over components' (``{"reference": {...}}``).
     ``record`` (default: when ``out_dir`` is given) adds a
     :class:`~rehabpm.components.recorder.Recorder` wired as the file's
-    ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``.
+    ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``;
+    its writer is a process of its own in a real-time run and a thread in a
+    lockstep one (``recorder_process`` chooses otherwise, e.g. to measure both).
     ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
 
     ``attachments`` join the run from outside the loop (the ROS 2 bridge, the
@@ -168,7 +171,9 @@ def run_deployment(
         activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
-        in_process = not (use_realtime and out_dir is not None)
+        if recorder_process is None:
+            recorder_process = use_realtime
+        in_process = not (recorder_process and out_dir is not None)
         recording = None
         if record:
             recording = _Recording(

@@ -1,0 +1,150 @@
+"""Recording benchmark: what the recorder's writer costs a real-time loop, thread or process.
+
+Runs ``deployments/paper_pid.toml`` on the real-time executor (1 kHz, the twin
+in the loop, ``SCHED_FIFO`` 80 on CPU 1) in three cases, interleaved and
+repeated (the machine is shared and noisy: compare within one run of this
+script):
+
+1. ``no recording``: the loop alone;
+2. ``writer thread``: ``--out`` with the writer as a thread of the loop's
+   process (what every run did before; lockstep runs still do);
+3. ``writer process``: ``--out`` with the writer in a sidecar process (what a
+   real-time run does now).
+
+``--load`` adds two busy normal-class processes (one per CPU) for the whole
+run: a shared machine. For each case: overruns, their longest run in a row,
+and the wake-up latency p99 and worst (median and worst over the
+repetitions), and the rows the writer wrote and dropped.
+
+Run: ``python benchmarks/bench_recording.py --out out/bench/recording.json``
+(3 x 3 runs of 10 s, without and with load: about 4 minutes; ``make bench``);
+``--quick``: one run of 3 s per case, without load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from bench_kinematics import machine_info
+from rehabpm.experiments.runner import run_deployment
+
+REPO = Path(__file__).resolve().parents[1]
+DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"
+DEFAULT_OUT = Path("out/bench/recording.json")
+CASES = ("no recording", "writer thread", "writer process")
+HOG = "while True: pass"
+
+
+def one_run(case: str, duration_s: float, load: bool) -> dict:
+    hogs = []
+    if load:
+        hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(2)]
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = None if case == "no recording" else Path(tmp) / "run"
+            run = run_deployment(
+                DEPLOYMENT, duration_s=duration_s, realtime=True, out_dir=out,
+                recorder_process=case == "writer process",
+            )  # fmt: skip
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    s = run.summary
+    recording = s.get("recording") or {}
+    return {
+        "case": case,
+        "load": load,
+        "status": s["status"],
+        "cycles": s["cycle"]["cycles"],
+        "overruns": s["cycle"]["overruns"],
+        "max_consecutive_overruns": s["cycle"]["max_consecutive_overruns"],
+        "wakeup_latency_us": s["cycle"]["wakeup_latency_us"],
+        "compute_us": s["cycle"]["compute_us"],
+        "rows_written": recording.get("rows_written"),
+        "rows_dropped": recording.get("rows_dropped"),
+        "recording_error": recording.get("error"),
+    }
+
+
+def summarise(runs: list[dict]) -> dict:
+    out = {}
+    for load in (False, True):
+        for case in CASES:
+            mine = [r for r in runs if r["case"] == case and r["load"] == load]
+            if not mine:
+                continue
+
+            def stat(values):
+                return {"median": statistics.median(values), "worst": max(values)}
+
+            out[f"{case}{' + load' if load else ''}"] = {
+                "runs": len(mine),
+                "overruns": stat([r["overruns"] for r in mine]),
+                "max_consecutive_overruns": stat([r["max_consecutive_overruns"] for r in mine]),
+                "wakeup_p99_us": stat([r["wakeup_latency_us"]["p99"] for r in mine]),
+                "wakeup_max_us": stat([r["wakeup_latency_us"]["max"] for r in mine]),
+                "compute_p99_us": stat([r["compute_us"]["p99"] for r in mine]),
+                "rows_dropped": stat([r["rows_dropped"] or 0 for r in mine]),
+            }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--quick", action="store_true", help="One 3 s run per case, no load.")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=10.0)
+    args = parser.parse_args()
+    repeats, duration = (1, 3.0) if args.quick else (args.repeats, args.duration)
+    loads = (False,) if args.quick else (False, True)
+    runs = []
+    for load in loads:
+        for k in range(repeats):
+            for case in CASES:  # interleaved: drifts of the machine hit every case alike
+                what = f"{case}{' + load' if load else ''}"
+                print(f"run {k + 1}/{repeats}: {what} ({duration:.0f} s)", file=sys.stderr)
+                runs.append(one_run(case, duration, load))
+    report = {
+        "benchmark": "recording",
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "machine": machine_info(),
+        "deployment": str(DEPLOYMENT.relative_to(REPO)),
+        "duration_s": duration,
+        "summary": summarise(runs),
+        "runs": runs,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    table = Table(title=f"Recording, {repeats} x {duration:.0f} s per case (median / worst)")
+    for col in ("case", "overruns", "in a row", "wake-up p99 µs", "wake-up max µs", "dropped"):
+        table.add_column(col)
+    for name, e in report["summary"].items():
+        table.add_row(
+            name,
+            f"{e['overruns']['median']:.0f} / {e['overruns']['worst']:.0f}",
+            f"{e['max_consecutive_overruns']['median']:.0f} / "
+            f"{e['max_consecutive_overruns']['worst']:.0f}",
+            f"{e['wakeup_p99_us']['median']:.0f} / {e['wakeup_p99_us']['worst']:.0f}",
+            f"{e['wakeup_max_us']['median']:.0f} / {e['wakeup_max_us']['worst']:.0f}",
+            f"{e['rows_dropped']['median']:.0f} / {e['rows_dropped']['worst']:.0f}",
+        )
+    Console().print(table)
+    print(f"wrote {args.out}")
+    ok = all(r["status"] == "completed" and r["recording_error"] is None for r in runs)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
