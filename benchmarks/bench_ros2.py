@@ -6,8 +6,15 @@ shared and noisy: compare within one run of this script):
 
 1. ``no bridge``: the loop alone;
 2. ``bridge``: ``--ros2`` at 50 Hz, a separate process subscribed to every topic;
-3. ``bridge + flood``: the same, while that process publishes ``/pose_command``
-   at 10 kHz (small moves around the home pose).
+3. ``bridge + commands``: the same, while that process publishes
+   ``/pose_command`` at 20 Hz (small moves around the home pose: x follows
+   2 mm sin(10 t));
+4. ``bridge + flood``: the same moves, published at 10 kHz.
+
+The bridge takes in at most one command per 20 Hz poll, so cases 3 and 4 make
+the loop follow the same kind of motion; 4 against 3 is what the flood itself
+costs, 4 against 2 adds what following commands costs (a moving reference
+and an adopted plan 20 times a second, against a reference at rest).
 
 The other process (``tests/ros2_peer.py``) stays off the loop's CPU, as the
 bridge's sidecar does: what is measured is what the bridge's handling of the
@@ -18,10 +25,11 @@ For each: overruns, compute time p99 and wake-up latency p99 (median and worst
 over the repetitions), and for the bridge cases its latency (from the loop's
 cycle to the last DDS write of that state), the joint states received by the
 other process and the commands the bridge actually took in. The issue's target:
-the flood raises neither overruns nor compute p99 by more than 10 % over case 2.
+the flood raises neither overruns nor compute p99 by more than 10 %; both
+ratios are reported (flood / commands and flood / bridge).
 
-Run: ``python benchmarks/bench_ros2.py --out out/bench/ros2.json`` (3 x 3 runs of
-20 s, about 4 minutes; ``make bench``); ``--quick``: one run of 3 s per case.
+Run: ``python benchmarks/bench_ros2.py --out out/bench/ros2.json`` (3 x 4 runs of
+20 s, about 5 minutes; ``make bench``); ``--quick``: one run of 3 s per case.
 """
 
 from __future__ import annotations
@@ -47,7 +55,8 @@ DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"
 PEER = REPO / "tests" / "ros2_peer.py"
 DEFAULT_OUT = Path("out/bench/ros2.json")
 FLOOD_HZ = 10_000.0
-CASES = ("no bridge", "bridge", "bridge + flood")
+COMMANDS_HZ = 20.0
+CASES = ("no bridge", "bridge", "bridge + commands", "bridge + flood")
 
 
 def one_run(case: str, duration_s: float) -> dict:
@@ -58,7 +67,8 @@ def one_run(case: str, duration_s: float) -> dict:
         out = Path(tmp) / "peer.json"
         if case != "no bridge":
             attachments.append(Ros2Bridge(deployment, robot_of(deployment), Ros2Options()))
-            flood = ["--flood-hz", str(FLOOD_HZ)] if case.endswith("flood") else []
+            rate = {"bridge + flood": FLOOD_HZ, "bridge + commands": COMMANDS_HZ}.get(case)
+            flood = ["--flood-hz", str(rate)] if rate else []
             # The other node stays off the loop's CPU, as another process on this host
             # would be placed (on the real robot it is another machine).
             flood += (
@@ -132,14 +142,19 @@ def summarise(runs: list[dict]) -> dict:
         if "peer" in mine[0]:
             entry["commands_sent_per_s"] = stat([r["peer"]["commands_sent_per_s"] for r in mine])
         out[case] = entry
-    if "bridge" in out and "bridge + flood" in out:
-        base, flood = out["bridge"], out["bridge + flood"]
-        out["flood_vs_bridge"] = {
-            "compute_p99_ratio": flood["compute_p99_us"]["median"]
-            / base["compute_p99_us"]["median"],
-            "overruns_ratio": (flood["overruns"]["median"] + 1) / (base["overruns"]["median"] + 1),
-            "target": "<= 1.10 each",
-        }
+    for base_case, key in (
+        ("bridge + commands", "flood_vs_commands"),
+        ("bridge", "flood_vs_bridge"),
+    ):
+        if base_case in out and "bridge + flood" in out:
+            base, flood = out[base_case], out["bridge + flood"]
+            out[key] = {
+                "compute_p99_ratio": flood["compute_p99_us"]["median"]
+                / base["compute_p99_us"]["median"],
+                "overruns_ratio": (flood["overruns"]["median"] + 1)
+                / (base["overruns"]["median"] + 1),
+                "target": "<= 1.10 each",
+            }
     return out
 
 
@@ -188,12 +203,13 @@ def main() -> int:
             f"{cmd['median']:.0f} / {sent['median']:.0f}" if cmd and sent else "-",
         )
     Console().print(table)
-    ratio = report["summary"].get("flood_vs_bridge")
-    if ratio:
-        print(
-            f"flood / bridge: compute p99 x{ratio['compute_p99_ratio']:.2f}, "
-            f"overruns x{ratio['overruns_ratio']:.2f} (target <= 1.10)"
-        )
+    for key in ("flood_vs_commands", "flood_vs_bridge"):
+        ratio = report["summary"].get(key)
+        if ratio:
+            print(
+                f"{key.replace('_vs_', ' / ')}: compute p99 x{ratio['compute_p99_ratio']:.2f}, "
+                f"overruns x{ratio['overruns_ratio']:.2f} (target <= 1.10)"
+            )
     print(f"wrote {args.out}")
     return 0 if all(r["status"] == "completed" for r in runs) else 1
 

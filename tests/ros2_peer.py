@@ -104,7 +104,8 @@ def main() -> None:
         if flood_period is not None:
             while time.monotonic() >= next_flood:
                 h = args.home
-                _send(command, h[0] + 0.002 * math.sin(k * 1e-3), h[1], h[2], h[3])
+                # The same motion at any rate: x follows sin(10 t), t the command's time.
+                _send(command, h[0] + 0.002 * math.sin(10.0 * k * flood_period), h[1], h[2], h[3])
                 result["commands_sent"] += 1
                 k += 1
                 next_flood += flood_period

@@ -70,11 +70,11 @@ def test_rt_benchmark_quick_run(tmp_path: Path) -> None:
 def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> None:
     report = quick_run("bench_ros2.py", tmp_path / "ros2.json", timeout_s=300)
     runs = {r["case"]: r for r in report["runs"]}
-    assert set(runs) == {"no bridge", "bridge", "bridge + flood"}
+    assert set(runs) == {"no bridge", "bridge", "bridge + commands", "bridge + flood"}
     for run in runs.values():
         assert run["status"] == "completed" and run["cycles"] == 3000
         assert run["safety_events"] == 0
-    for case in ("bridge", "bridge + flood"):
+    for case in ("bridge", "bridge + commands", "bridge + flood"):
         assert runs[case]["bridge"]["error"] is None
         assert runs[case]["bridge"]["rows_dropped"] == 0
         assert runs[case]["peer"]["joint_states_received"] > 0
@@ -85,6 +85,11 @@ def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> No
     assert flood["bridge"]["commands"]["received"] <= 20 * 3.0 + 5
     assert flood["bridge"]["commands"]["accepted"] >= 1
     assert report["summary"]["flood_vs_bridge"]["compute_p99_ratio"] > 0
+    # At 20 Hz every command was taken in (one per poll) and followed.
+    commands = runs["bridge + commands"]
+    assert commands["peer"]["commands_sent_per_s"] < 25
+    assert commands["bridge"]["commands"]["accepted"] >= 1
+    assert report["summary"]["flood_vs_commands"]["compute_p99_ratio"] > 0
 
 
 def test_recording_benchmark_quick_run_records_from_both_writers(tmp_path: Path) -> None:
