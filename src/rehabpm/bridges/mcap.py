@@ -68,10 +68,9 @@ changes nothing. It is meant for bags written by :class:`Ros2BagWriter`:
 Threads
 -------
 A :class:`Ros2BagWriter` is **not** thread-safe: write, flush and close it from
-one thread (the recorder's writer thread, which drains a
-:class:`~rehabpm.rt.handoff.SnapshotRing` and calls :meth:`Ros2BagWriter.write`).
-Closing a segment (fsync) takes milliseconds on that thread, never on the
-real-time loop.
+one thread (the recorder's writer, which drains the recorder's ring and calls
+:meth:`Ros2BagWriter.write`, in its own thread or its own process). Closing a
+segment (fsync) takes milliseconds there, never on the real-time loop.
 """
 
 from __future__ import annotations

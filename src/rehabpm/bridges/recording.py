@@ -1,9 +1,13 @@
-"""The recorder's writer: drains the loop's hand-off on its own thread into a ROS 2 bag.
+"""The recorder's writer: drains the loop's hand-off into a ROS 2 bag, off the loop.
 
 The :class:`~rehabpm.components.recorder.Recorder` component offers one row
-per cycle to a :class:`~rehabpm.rt.handoff.SnapshotRing`; :class:`RecordingWriter`
-drains it every ``poll_s`` on a background thread and writes ROS 2 messages
-(:mod:`rehabpm.bridges.mcap`), stamped with the executor's clock:
+per cycle to a bounded ring; :class:`RecordingWriter` drains it every
+``poll_s`` and writes ROS 2 messages (:mod:`rehabpm.bridges.mcap`), stamped
+with the executor's clock. In a lockstep run it is a thread of the run's
+process (the ring a :class:`~rehabpm.rt.handoff.SnapshotRing`); in a
+real-time run it is a process of its own (:class:`RecorderProcess`, the ring
+a shared-memory :class:`~rehabpm.rt.shm.SharedRing`, the safety events
+through an :class:`EventMailbox`), see the section at the end.
 
 | topic | type | content |
 |---|---|---|
