@@ -446,6 +446,43 @@ def test_realtime_short_run_completes_and_reports_its_setup(priority, cpu) -> No
     assert os.sched_getaffinity(0) == affinity
 
 
+def test_realtime_waiting_thread_is_a_helper_of_the_loop_during_the_run() -> None:
+    """The thread that waits (and reports progress) runs SCHED_FIFO one below the loop,
+    on the loop's CPU, while the loop runs; it gets its own scheduling back after."""
+    cpu = first_allowed_cpu()
+    policy, param, affinity = (
+        os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0),
+    )  # fmt: skip
+    seen = []
+
+    def progress(stats, now_s) -> None:
+        seen.append(
+            (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
+        )
+
+    ex = realtime(chain(), [], priority=10, cpu=cpu)
+    result = ex.run(0.3, progress=progress, progress_interval_s=0.05)
+    report = result.executor["realtime"]["waiting_thread"]
+    assert seen, "progress was not called"
+    if report["taken"]:  # SCHED_FIFO allowed (root here)
+        assert report["detail"] == f"SCHED_FIFO priority 9; pinned to CPU {cpu}"
+        assert all(s == (os.SCHED_FIFO, 9, {cpu}) for s in seen), seen
+    else:
+        assert "refused" in report["detail"]
+    assert (
+        os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)
+    ) == (policy, param, affinity)  # fmt: skip
+
+
+def test_helper_priority_is_one_below_the_loop_and_never_below_1() -> None:
+    from rehabpm.rt.realtime import helper_priority
+
+    assert helper_priority(None) is None
+    assert helper_priority(80) == 79
+    assert helper_priority(2) == 1
+    assert helper_priority(1) == 1
+
+
 def test_realtime_fault_policy_stops_after_overruns_in_a_row() -> None:
     log: list[str] = []
     graph = chain(Sleeper("slow"))
