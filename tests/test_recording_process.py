@@ -176,3 +176,18 @@ def test_a_recorder_that_cannot_write_refuses_the_run(tmp_path):
     assert _sidecars() == []
     assert _shm() <= before
     assert not Path(tmp_path / "summary.json").exists()
+
+
+def test_a_deployment_without_recording_wiring_is_refused_with_nothing_left(tmp_path):
+    from rehabpm.rt import DeploymentError
+
+    text = PAPER_PID.read_text()
+    start = text.index("[recording]")
+    end = text.index("\n[", start + 1)
+    broken = tmp_path / "no_recording.toml"
+    broken.write_text(text[:start] + '[recording]\nq = "encoders.q"\n' + text[end:])
+    before = _shm()
+    with pytest.raises(DeploymentError, match=r"\[recording\] must map each of"):
+        run_deployment(broken, duration_s=1.0, realtime=True, out_dir=tmp_path / "run")
+    assert _shm() <= before
+    assert _sidecars() == []

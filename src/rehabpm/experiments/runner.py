@@ -174,7 +174,6 @@ def run_deployment(
         if recorder_process is None:
             recorder_process = use_realtime
         in_process = not (recorder_process and out_dir is not None)
-        recording = None
         if record:
             recording = _Recording(
                 deployment, twin, robot, duration_s, activity_spec.period_s, in_process=in_process
@@ -339,6 +338,7 @@ class _Recording:
         from rehabpm.rt.handoff import SnapshotRing
 
         self.robot = robot
+        self.connections = wiring(deployment, "recorder", "recording")  # refuses first
         # Room for the whole run up to 60 s of rows: a writer that falls behind
         # makes the loop drop rows (counted), never wait.
         rows = min(round(duration_s / period_s) + 10, round(60.0 / period_s))
@@ -352,7 +352,6 @@ class _Recording:
             self.ring = self.process.ring
         self.twin = twin
         self.component = Recorder("recorder")
-        self.connections = wiring(deployment, "recorder", "recording")
         self.writer = None
         self.safety_log = None
         self.started = False
