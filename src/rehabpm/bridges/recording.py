@@ -228,6 +228,7 @@ READY, CLOSED, FAILED = 1, 0, 2
 """Flag bits of the row ring: the sidecar is writing / the run ended / writing failed."""
 
 _HEADER_BYTES = 8
+_MAX_MESSAGE = 500  # characters of a message sent: at most 6 bytes each as JSON, in 4096
 
 
 class EventMailbox:
@@ -260,7 +261,7 @@ class EventMailbox:
         """The loop's ``SafetyLog`` (set before the run, on the loop's side)."""
         self.sent = 0
         self.not_sent = 0
-        self._received: list[_ReceivedEvent] = []
+        self._received: list = []
 
     def spec(self) -> dict:
         return {"names": [b.name for b in self.slots], "flight_rows": self.flight_rows}
@@ -281,56 +282,41 @@ class EventMailbox:
                 self.not_sent += 1
                 continue
             data = np.ascontiguousarray(event.flight_recorder[-self.flight_rows :], dtype=float)
-            header = json.dumps({**event.to_dict(), "_shape": list(data.shape)}).encode()
-            if len(header) > 4096 - _HEADER_BYTES:  # a message of several kB: cut it
-                header = json.dumps({**event.to_dict(), "message": event.message[:1000],
-                                     "_shape": list(data.shape)}).encode()  # fmt: skip
-            payload = np.empty(_HEADER_BYTES + len(header) + data.nbytes, dtype=np.uint8)
-            payload[:_HEADER_BYTES] = np.frombuffer(np.int64(len(header)).tobytes(), dtype=np.uint8)
-            payload[_HEADER_BYTES : _HEADER_BYTES + len(header)] = np.frombuffer(
-                header, dtype=np.uint8
-            )
-            payload[_HEADER_BYTES + len(header) :] = data.view(np.uint8).ravel()
+            header = json.dumps({
+                "monotonic_ns": event.monotonic_ns, "time_s": event.time_s,
+                "code": event.code.name, "reaction": event.reaction.name,
+                "message": event.message[:_MAX_MESSAGE],
+            }).encode()  # fmt: skip
+            payload = np.concatenate([
+                np.frombuffer(np.int64(len(header)).tobytes() + header, dtype=np.uint8),
+                data.view(np.uint8).ravel(),
+            ])  # fmt: skip
             self.slots[self.sent].write(payload)
             self.sent += 1
 
     # -- the sidecar's side ---------------------------------------------------------------
 
     @property
-    def events(self) -> list[_ReceivedEvent]:
-        """The events received so far, in the order they were logged."""
+    def events(self) -> list:
+        """The events received so far (``SafetyEvent``), in the order they were logged."""
+        from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
+
         while len(self._received) < len(self.slots):
             raw = self.slots[len(self._received)].read_new()
             if raw is None:
                 break
             n = int(np.frombuffer(raw[:_HEADER_BYTES], dtype=np.int64)[0])
-            header = json.loads(raw[_HEADER_BYTES : _HEADER_BYTES + n])
-            shape = tuple(header.pop("_shape"))
-            data = np.frombuffer(raw[_HEADER_BYTES + n :], dtype=float).reshape(shape)
-            self._received.append(_ReceivedEvent(header, data))
+            h = json.loads(raw[_HEADER_BYTES : _HEADER_BYTES + n])
+            data = np.frombuffer(raw[_HEADER_BYTES + n :], dtype=float)
+            self._received.append(SafetyEvent(
+                h["monotonic_ns"], h["time_s"], FaultCode[h["code"]], Reaction[h["reaction"]],
+                h["message"], data.reshape(-1, len(FLIGHT_COLUMNS)),
+            ))  # fmt: skip
         return self._received
 
     def close(self) -> None:
         for block in self.slots:
             block.close()
-
-
-class _ReceivedEvent:
-    """A safety event as the recorder's process received it (what the bag needs of it)."""
-
-    def __init__(self, header: dict, flight_recorder: np.ndarray) -> None:
-        self.header = header
-        self.time_s = float(header["time_s"])
-        self.flight_recorder = flight_recorder
-
-    def to_dict(self, *, with_data: bool = False) -> dict:
-        from rehabpm.components.safety import FLIGHT_COLUMNS
-
-        out = dict(self.header)
-        if with_data:
-            out["flight_recorder_columns"] = list(FLIGHT_COLUMNS)
-            out["flight_recorder"] = self.flight_recorder.tolist()
-        return out
 
 
 class RecorderProcess:
