@@ -651,8 +651,11 @@ def _disk_full(_: Path) -> Outcome:
         patched = fail_writes(probe_ctx)
         mcap.Ros2BagWriter.write = lambda self, t, s, m: patched(self, t, s, m, _original=original)
         try:
-            # The writer thread trails a lockstep run; a long run after the
-            # injection leaves it time to meet the full disk while the loop runs.
+            # On the wall clock, as on the robot: in lockstep the loop runs ahead of
+            # the writer, and once (in CI) it finished before the writer met the
+            # full disk. The writer is a thread here (recorder_process=False) so that
+            # the failing write above reaches it; a real-time run's writer process
+            # fails the same way (tests/test_recording_process.py).
             probe = _Probe(
                 [(DISK_FULL_AT_S, lambda t, c: probe_ctx.__setitem__("disk_full", True))]
             )
@@ -660,8 +663,9 @@ def _disk_full(_: Path) -> Outcome:
 
             twin = Twin(robot_of(load_deployment(PAPER_PID)))
             result = run_deployment(
-                PAPER_PID, duration_s=16.0, out_dir=Path(tmp) / "run", twin=twin, plant_hook=probe
-            )
+                PAPER_PID, duration_s=16.0, out_dir=Path(tmp) / "run", twin=twin,
+                plant_hook=probe, realtime=True, recorder_process=False,
+            )  # fmt: skip
         finally:
             mcap.Ros2BagWriter.write = original
     s = result.summary
