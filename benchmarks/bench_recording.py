@@ -36,7 +36,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bench_kinematics import machine_info
-from rehabpm.experiments.runner import run_deployment
+from rehabpm.run import run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"

@@ -47,8 +47,8 @@ from rich.console import Console
 from rich.table import Table
 
 from bench_kinematics import machine_info
-from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
-from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
+from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
+from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"

@@ -11,10 +11,10 @@ from pathlib import Path
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
-from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
-from rehabpm.bridges.ros2_msgs import DiagnosticArray, JointState, dds_topic
-from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
+from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
+from rehabpm.ros2.dds import NetworkOptions, participant, ros2_qos
+from rehabpm.ros2.msgs import DiagnosticArray, JointState, dds_topic
+from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 

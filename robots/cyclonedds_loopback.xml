@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- What a ROS 2 node on this host needs to talk to rehabpm with its defaults
      (loopback only, multicast off): export CYCLONEDDS_URI=file://$PWD/robots/cyclonedds_loopback.xml
-     Generated from rehabpm.bridges.dds.LOOPBACK_CONFIG_XML (tests/test_ros2_bridge.py checks it). -->
+     Generated from rehabpm.ros2.dds.LOOPBACK_CONFIG_XML (tests/test_ros2_bridge.py checks it). -->
 <CycloneDDS>
 <Domain Id="any">
 <General>

@@ -22,10 +22,10 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from rehabpm.bridges import ros2_msgs as msg
-from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
-from rehabpm.bridges.recording import pose_quaternion
-from rehabpm.bridges.ros2 import PUBLISHED_TOPICS
+from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
+from rehabpm.ros2 import msgs as msg
+from rehabpm.ros2.bridge import PUBLISHED_TOPICS
+from rehabpm.ros2.dds import NetworkOptions, participant, ros2_qos
 
 
 def main() -> None:

@@ -7,7 +7,6 @@ import pytest
 
 from rehabpm import analysis
 from rehabpm.analysis import (
-    JOINT_NAMES,
     PAPER_PHASE_OFFSET_S,
     PAPER_TABLE3,
     cartesian_errors,
@@ -18,7 +17,7 @@ from rehabpm.analysis import (
     tracking_errors,
 )
 from rehabpm.geometry import Geometry
-from rehabpm.kinematics import Status, inverse, jacobian
+from rehabpm.kinematics import JOINT_NAMES, Status, inverse, jacobian
 
 RATE_HZ = 1000.0
 DURATION_S = 10.0

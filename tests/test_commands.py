@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from rehabpm.bridges import ros2_msgs as msg
-from rehabpm.bridges.recording import pose_quaternion
-from rehabpm.bridges.ros2 import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
 from rehabpm.components.reference import ExternalReference, ReferenceInbox
-from rehabpm.kinematics import forward, inverse
+from rehabpm.kinematics import forward, inverse, pitch_yaw_from_quaternion
+from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
 from rehabpm.robot import Robot
+from rehabpm.ros2 import msgs as msg
+from rehabpm.ros2.bridge import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
 from rehabpm.rt import Clock, ComponentState
 from rehabpm.rt.shm import SharedBlock, new_name
 from rehabpm.trajectories import (
@@ -20,7 +20,6 @@ from rehabpm.trajectories import (
     Hold,
     SampledTrajectory,
     TrajectoryError,
-    pitch_yaw_from_quaternion,
     plan_joint_trajectory,
     plan_pose_command,
 )

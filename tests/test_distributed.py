@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from rehabpm.experiments.distributed import launch
-from rehabpm.experiments.runner import run_deployment
+from rehabpm.run import run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 DISTRIBUTED = REPO / "deployments" / "paper_pid_distributed.toml"

@@ -9,19 +9,19 @@ import tomllib
 import numpy as np
 import pytest
 
-from rehabpm.bridges.distributed import (
+from rehabpm.components import REGISTRY
+from rehabpm.distributed.transport import (
     HISTORY,
     _RemoteInputBase,
     group_deployment,
     plan_groups,
     topic_of,
 )
-from rehabpm.components import REGISTRY
 from rehabpm.experiments.distributed import launch_order
-from rehabpm.experiments.runner import load_deployment
 from rehabpm.rt import Clock, Deployment, DeploymentError, Freshness
 from rehabpm.rt.ports import LatestConnection
 from rehabpm.rt.shm import SharedRing, new_name
+from rehabpm.run import load_deployment
 from tests_paths import REPO
 
 EXAMPLE = REPO / "deployments" / "paper_pid_distributed.toml"

@@ -10,10 +10,10 @@ import pytest
 from typer.testing import CliRunner
 
 from rehabpm import analysis
-from rehabpm.bridges.mcap import read_bag, recover
 from rehabpm.cli import app
 from rehabpm.experiments.paper import load_recording, metrics_from_recording, run_paper_experiment
-from rehabpm.experiments.runner import run_deployment
+from rehabpm.recording.mcap import read_bag, recover
+from rehabpm.run import run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_PID = REPO / "deployments" / "paper_pid.toml"
@@ -158,8 +158,8 @@ def test_a_killed_run_loses_at_most_the_last_second(tmp_path):
 
 def test_recorded_orientation_is_the_mechanisms():
     """The recorder's closed-form quaternion is the kinematics' R_f_m = Ry(pitch) Rz(yaw)."""
-    from rehabpm.bridges.mcap import quaternion_from_rotation
-    from rehabpm.bridges.recording import pose_quaternion
+    from rehabpm.kinematics import quaternion_from_matrix as quaternion_from_rotation
+    from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
     from rehabpm.kinematics import rotation_f_m
 
     for pitch, yaw in np.random.default_rng(4).uniform(-1.2, 1.2, size=(200, 2)):

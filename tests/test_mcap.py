@@ -1,4 +1,4 @@
-"""rosbag2 (MCAP) recording, :mod:`rehabpm.bridges.mcap`: read back with rosbags and mcap."""
+"""rosbag2 (MCAP) recording, :mod:`rehabpm.recording.mcap`: read back with rosbags and mcap."""
 
 from __future__ import annotations
 
@@ -18,13 +18,13 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML  # rosbags' own YAML library: an independent reader of our YAML
 
-from rehabpm.bridges.mcap import (
+from rehabpm.kinematics import quaternion_from_matrix as quaternion_from_rotation
+from rehabpm.recording.mcap import (
     Ros2BagWriter,
     _yaml_dump,
     bag_topics,
     joint_state,
     pose_stamped,
-    quaternion_from_rotation,
     read_bag,
     recover,
     typestore,
@@ -268,7 +268,7 @@ _KILLED_WRITER = textwrap.dedent(
     """
     import math, sys, time
     from pathlib import Path
-    from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped
+    from rehabpm.recording.mcap import Ros2BagWriter, joint_state, pose_stamped
 
     names = ("q13", "q23", "q33", "q42")
     topics = {"/joint_states": "sensor_msgs/msg/JointState",
@@ -436,7 +436,7 @@ def test_message_helpers():
     assert (p.pose.position.x, p.pose.position.y, p.pose.position.z) == (1.0, 2.0, 3.0)
     assert p.pose.orientation.w == 1.0
 
-    assert quaternion_from_rotation(np.eye(3)) == (0.0, 0.0, 0.0, 1.0)
+    assert quaternion_from_rotation(np.eye(3)).tolist() == [0.0, 0.0, 0.0, 1.0]
     a = 0.3
     Rz = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]])
     np.testing.assert_allclose(

@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rehabpm.bridges.mcap import bag_topics, read_bag
-from rehabpm.bridges.recording import EventMailbox
 from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent, SafetyLog
-from rehabpm.experiments.runner import run_deployment
+from rehabpm.recording.mcap import bag_topics, read_bag
+from rehabpm.recording.writer import EventMailbox
+from rehabpm.run import run_deployment
 from tests_paths import PAPER_PID
 
-SIDECAR = "rehabpm.bridges.recording"
+SIDECAR = "rehabpm.recording.writer"
 
 
 def _sidecars() -> list[int]:

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rehabpm.bridges.recording import pose_quaternion
-from rehabpm.bridges.urdf import build_urdf
-from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
+from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
+from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
+from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 ROS2_DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"
@@ -39,7 +39,7 @@ def _peer(out: Path, seconds: float, commands: list[dict], *extra: str) -> subpr
 
 
 def _run_with_bridge(path: Path, duration_s: float, options=None):
-    from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
+    from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
 
     deployment = load_deployment(path)
     bridge = Ros2Bridge(deployment, robot_of(deployment), options or Ros2Options(rate_hz=RATE_HZ))
@@ -89,7 +89,7 @@ def test_a_separate_process_receives_joint_states_at_the_configured_rate(session
 
 
 def test_messages_decode_with_the_ros2_jazzy_typestore(session):
-    from rehabpm.bridges.mcap import typestore
+    from rehabpm.recording.mcap import typestore
 
     _, peer, geometry, _ = session
     store = typestore()
@@ -137,7 +137,7 @@ def test_every_urdf_link_is_on_tf_and_every_joint_on_joint_states(session):
 
 
 def test_the_urdf_sent_is_the_robots(session):
-    from rehabpm.bridges.mcap import typestore
+    from rehabpm.recording.mcap import typestore
 
     _, peer, _, _ = session
     assert peer["/robot_description"]["count"] == 1
@@ -186,7 +186,7 @@ def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
 
 
 def test_bad_network_options_are_refused_before_anything_runs(monkeypatch):
-    from rehabpm.bridges.dds import NetworkError, NetworkOptions, cyclone_config_xml
+    from rehabpm.ros2.dds import NetworkError, NetworkOptions, cyclone_config_xml
 
     monkeypatch.setenv("ROS_DOMAIN_ID", "300")
     with pytest.raises(NetworkError, match="ROS_DOMAIN_ID"):
@@ -208,7 +208,7 @@ def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
 
     from cyclonedds.domain import Domain
 
-    from rehabpm.bridges.dds import LOOPBACK_CONFIG_XML
+    from rehabpm.ros2.dds import LOOPBACK_CONFIG_XML
 
     path = REPO / "robots" / "cyclonedds_loopback.xml"
     shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode").replace("\n", "")
@@ -244,7 +244,7 @@ def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
 def test_a_run_that_fails_before_starting_releases_the_bridges_shared_memory(tmp_path):
     import os
 
-    from rehabpm.bridges.ros2 import Ros2Bridge
+    from rehabpm.ros2.bridge import Ros2Bridge
     from rehabpm.rt import DeploymentError
 
     deployment = load_deployment(ROS2_DEPLOYMENT)

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rehabpm.bridges import ros2_msgs as m
-from rehabpm.bridges.mcap import typestore
+from rehabpm.recording.mcap import typestore
+from rehabpm.ros2 import msgs as m
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 text = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=12)

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from rehabpm.cli import app
-from rehabpm.experiments.runner import load_deployment, run_deployment
+from rehabpm.run import load_deployment, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_PID = REPO / "deployments" / "paper_pid.toml"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rehabpm.experiments.faults import CASES, run_campaign
-from rehabpm.experiments.runner import movement_properties, run_deployment
+from rehabpm.run import movement_properties, run_deployment
 from tests_paths import PAPER_PID
 
 REQUIRED = {
@@ -104,7 +104,7 @@ def test_an_event_carries_the_last_second_of_loop_data(tmp_path):
     assert events[0]["monotonic_ns"] > 0
     assert run.summary["twin_final"]["brakes_engaged"] == [True] * 4
     # ... and in the run's recording, in time order.
-    from rehabpm.bridges.mcap import read_bag
+    from rehabpm.recording.mcap import read_bag
 
     recorded = [(s, m) for t, s, m in read_bag(tmp_path / "recording") if t == "/safety/events"]
     assert len(recorded) == len(events) >= 1

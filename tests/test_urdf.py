@@ -14,18 +14,17 @@ import numpy as np
 import pytest
 import yourdfpy
 
-from rehabpm.bridges.urdf import (
-    ACTUATED_JOINT_NAMES,
-    JOINT_NAMES,
+from rehabpm.description.urdf import (
     JOINTS,
     LINK_NAMES,
+    URDF_JOINT_NAMES,
     _rpy,
     build_urdf,
     joint_positions,
     link_names,
     tf_transforms,
 )
-from rehabpm.kinematics import Status, inverse_full, limb_frames, transform_f_m
+from rehabpm.kinematics import JOINT_NAMES, Status, inverse_full, limb_frames, transform_f_m
 from rehabpm.robot import Robot
 from strategies import assert_within
 from tests_paths import REPO
@@ -33,7 +32,7 @@ from tests_paths import REPO
 ROBOTS = ("paper", "upv_lab_config1")
 REGENERATE = (
     '.venv/bin/python -c "from pathlib import Path; from rehabpm.robot import Robot; '
-    "from rehabpm.bridges.urdf import build_urdf; "
+    "from rehabpm.description.urdf import build_urdf; "
     "[Path(f'robots/{n}.urdf').write_text(build_urdf(Robot.load(n))) "
     "for n in ('paper', 'upv_lab_config1')]\""
 )
@@ -101,10 +100,10 @@ def test_yourdfpy_reads_the_tree(name: str) -> None:
     robot = _robot(name)
     model = _urdf(name)
     assert model.base_link == "base"
-    assert tuple(model.actuated_joint_names) == EXPECTED_JOINTS == JOINT_NAMES
+    assert tuple(model.actuated_joint_names) == EXPECTED_JOINTS == URDF_JOINT_NAMES
     kinds = {j.name: j.type for j in model.robot.joints if j.type != "fixed"}
     prismatic = {n for n, kind in kinds.items() if kind == "prismatic"}
-    assert prismatic == set(ACTUATED_JOINT_NAMES) == {"q13", "q23", "q33", "q42"}
+    assert prismatic == set(JOINT_NAMES) == {"q13", "q23", "q33", "q42"}
     assert set(kinds.values()) == {"prismatic", "revolute"}
     children = {child for _, child, _, _ in tf_transforms(robot.geometry, robot.geometry.home_pose)}
     assert {link.name for link in model.robot.links} == children | {"base"} == set(LINK_NAMES)
@@ -113,7 +112,7 @@ def test_yourdfpy_reads_the_tree(name: str) -> None:
         tuple(j) for j in JOINTS
     ]
     # Strokes are the geometry's; the platform's mass is the robot's.
-    for k, joint in enumerate(ACTUATED_JOINT_NAMES):
+    for k, joint in enumerate(JOINT_NAMES):
         limit = model.joint_map[joint].limit
         assert (limit.lower, limit.upper) == (robot.geometry.q_min_m[k], robot.geometry.q_max_m[k])
     assert model.link_map["platform"].inertial.mass == robot.inertia.platform.mass_kg
@@ -169,7 +168,7 @@ def test_links_sit_where_the_twin_puts_its_bodies(name: str) -> None:
     """Every link the MJCF also has is at the MJCF body's world pose, to 1e-9."""
     import mujoco
 
-    from rehabpm.twin.mjcf import build_mjcf
+    from rehabpm.description.mjcf import build_mjcf
 
     robot = _robot(name)
     model = mujoco.MjModel.from_xml_string(build_mjcf(robot))

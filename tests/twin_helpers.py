@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rehabpm.description.mjcf import CROSS_MASS_KG
 from rehabpm.kinematics import inverse, inverse_full, limb_frames, transform_f_m
 from rehabpm.robot import Robot
-from rehabpm.twin.mjcf import CROSS_MASS_KG
 
 GRAVITY_M_S2 = 9.81
 

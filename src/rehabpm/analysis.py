@@ -32,14 +32,11 @@ from scipy.optimize import minimize_scalar
 from scipy.signal import correlate, correlation_lags
 
 from rehabpm.geometry import Geometry
-from rehabpm.kinematics import Status, forward
+from rehabpm.kinematics import JOINT_NAMES, POSE_NAMES, POSE_UNITS, Status, forward
 
 __all__ = [
-    "JOINT_NAMES",
     "PAPER_PHASE_OFFSET_S",
     "PAPER_TABLE3",
-    "POSE_NAMES",
-    "POSE_UNITS",
     "STD_DDOF",
     "cartesian_errors",
     "phase_offset",
@@ -49,10 +46,6 @@ __all__ = [
     "tracking_errors",
 ]
 
-JOINT_NAMES = ("q13", "q23", "q33", "q42")
-"""Actuated coordinates in column order: the three UPS leg lengths, then the RPU leg's, m."""
-POSE_NAMES = ("x", "z", "pitch", "yaw")
-POSE_UNITS = ("m", "m", "rad", "rad")
 
 PAPER_TABLE3: dict[str, list[float]] = {
     "movement_1": [-4.570e-5, -2.0528e-5, -2.8629e-5, 4.3646e-5],

@@ -34,8 +34,16 @@ from rich.table import Table
 from typer.core import TyperCommand
 
 from rehabpm.geometry import Geometry, GeometryFileError, robot_file
-from rehabpm.kinematics import KinematicsError, Status, forward, inverse, inverse_full
-from rehabpm.kinematics._core import JOINT_NAMES, POSE_NAMES, POSE_UNITS
+from rehabpm.kinematics import (
+    JOINT_NAMES,
+    POSE_NAMES,
+    POSE_UNITS,
+    KinematicsError,
+    Status,
+    forward,
+    inverse,
+    inverse_full,
+)
 from rehabpm.robot import Robot
 
 __all__ = ["app"]
@@ -457,7 +465,7 @@ def urdf(
     robot: RobotOption = None,
 ) -> None:
     """Write the robot's URDF (the tree rviz2 draws from /tf; robots/*.urdf are these)."""
-    from rehabpm.bridges.urdf import build_urdf
+    from rehabpm.description.urdf import build_urdf
 
     with _errors_to_exit():
         description = _load_robot_description(robot)
@@ -563,7 +571,7 @@ def run(
     """Run a deployment on the digital twin and summarise tracking and cycle statistics."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from rehabpm.experiments.runner import load_deployment, robot_of, run_deployment
+    from rehabpm.run import load_deployment, robot_of, run_deployment
 
     errors = _deployment_errors()
     with _errors_to_exit():
@@ -574,8 +582,8 @@ def run(
                 _launch_distributed(deployment, duration, out)
                 return
             if ros2:
-                from rehabpm.bridges.dds import NetworkOptions
-                from rehabpm.bridges.ros2 import Ros2Bridge, Ros2Options
+                from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
+                from rehabpm.ros2.dds import NetworkOptions
 
                 if realtime is False:
                     raise ValueError("--ros2 runs on the wall clock: it cannot be --lockstep")
@@ -696,8 +704,8 @@ def node(
     ] = "",
 ) -> None:
     """Run one group of a distributed deployment; the others run in their own processes."""
-    from rehabpm.bridges.dds import NetworkOptions
     from rehabpm.experiments.distributed import run_node
+    from rehabpm.ros2.dds import NetworkOptions
 
     errors = _deployment_errors()
     with _errors_to_exit():
@@ -779,7 +787,7 @@ def inspect(
     dot: Annotated[bool, typer.Option("--dot", help="Print a Graphviz diagram instead.")] = False,
 ) -> None:
     """Components, ports with units, connections and execution order of a deployment."""
-    from rehabpm.experiments.runner import load_deployment
+    from rehabpm.run import load_deployment
 
     with _errors_to_exit():
         try:
@@ -961,7 +969,7 @@ def recover(
     ],
 ) -> None:
     """Rebuild complete recording files from what a killed run flushed."""
-    from rehabpm.bridges.mcap import recover as recover_bag
+    from rehabpm.recording.mcap import recover as recover_bag
 
     with _errors_to_exit():
         folder = run_dir / "recording" if (run_dir / "recording").is_dir() else run_dir

@@ -24,6 +24,8 @@ from typing import Annotated, Any, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rehabpm.schema import Finite, validation_error_text
+
 __all__ = [
     "Geometry",
     "GeometryFileError",
@@ -45,7 +47,6 @@ class GeometryFileError(ValueError):
 # The TOML schema (validated with pydantic, converted to SI once)
 # --------------------------------------------------------------------------- #
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveLength = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 Pose4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
@@ -114,16 +115,6 @@ class _RobotFileSpec(BaseModel):
     name: str
     description: str = ""
     geometry: _GeometrySpec
-
-
-def _format_validation_error(path: Path, error: ValidationError) -> str:
-    lines = [f"{path}: invalid robot description"]
-    for item in error.errors():
-        key = ".".join(str(part) for part in item["loc"]) or "(file)"
-        got = item.get("input")
-        got_text = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {key}: {item['msg']}{got_text}")
-    return "\n".join(lines)
 
 
 def robot_file(name: str) -> Path:
@@ -245,7 +236,7 @@ class Geometry:
         try:
             spec = _RobotFileSpec.model_validate(raw)
         except ValidationError as exc:
-            raise GeometryFileError(_format_validation_error(path, exc)) from None
+            raise GeometryFileError(validation_error_text(path, exc, "robot description")) from None
         g = spec.geometry
         try:
             return cls(

@@ -21,7 +21,18 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from rehabpm.geometry import Geometry, GeometryFileError, _format_validation_error, robot_file
+from rehabpm.geometry import Geometry, GeometryFileError, robot_file
+from rehabpm.schema import (
+    Finite,
+    Finite4,
+    NonNegative,
+    NonNegative4,
+    Positive,
+    Positive3,
+    Positive4,
+    Vector3,
+    validation_error_text,
+)
 
 __all__ = [
     "Amplifier",
@@ -231,7 +242,7 @@ class Robot:
         try:
             spec = _RobotSpec.model_validate(raw)
         except ValidationError as exc:
-            raise RobotFileError(_format_validation_error(path, exc)) from None
+            raise RobotFileError(validation_error_text(path, exc, "robot description")) from None
         return cls(
             name=geometry.name,
             geometry=geometry,
@@ -274,15 +285,6 @@ def _read_toml(path: Path) -> dict[str, Any]:
 # --------------------------------------------------------------------------- #
 # The TOML schema
 # --------------------------------------------------------------------------- #
-
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-Positive3 = Annotated[list[Positive], Field(min_length=3, max_length=3)]
-Positive4 = Annotated[list[Positive], Field(min_length=4, max_length=4)]
-NonNegative4 = Annotated[list[NonNegative], Field(min_length=4, max_length=4)]
-Finite4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
 
 
 class _Strict(BaseModel):

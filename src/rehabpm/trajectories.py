@@ -27,7 +27,6 @@ __all__ = [
     "check_trajectory",
     "paper_movement_1",
     "paper_movement_2",
-    "pitch_yaw_from_quaternion",
     "plan_joint_trajectory",
     "plan_pose_command",
     "smoothstep",
@@ -479,39 +478,6 @@ class SampledTrajectory:
     def detach(self, now_s: float) -> None:
         if now_s >= self.start_s:
             self.previous = None
-
-
-def pitch_yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float,
-                              *, tolerance_rad: float = 1e-6) -> tuple[float, float]:  # fmt: skip
-    """``(pitch, yaw)`` of a unit quaternion that is ``Ry(pitch) Rz(yaw)``.
-
-    Raises:
-        ValueError: the quaternion is not unit length (1e-3), or it has a
-            rotation the mechanism cannot make (a roll about ``X_f``) larger
-            than ``tolerance_rad``.
-    """
-    q = np.array([qx, qy, qz, qw], dtype=float)
-    norm = float(np.linalg.norm(q))
-    if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
-        raise ValueError(f"orientation is not a unit quaternion (|q| = {norm:.6g})")
-    x, y, z, w = q / norm
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
-    # Ry(p) Rz(y) = [[cp cy, -cp sy, sp], [sy, cy, 0], [-sp cy, sp sy, cp]]
-    pitch = math.atan2(R[0, 2], R[2, 2])
-    yaw = math.atan2(R[1, 0], R[1, 1])
-    cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    back = np.array([[cp * cy, -cp * sy, sp], [sy, cy, 0.0], [-sp * cy, sp * sy, cp]])
-    residual = float(np.arccos(np.clip((np.trace(back.T @ R) - 1.0) / 2.0, -1.0, 1.0)))
-    if residual > tolerance_rad:
-        raise ValueError(
-            f"orientation has a roll the mechanism cannot make: {residual:.3g} rad away from "
-            f"any Ry(pitch) Rz(yaw) (the platform rotates about Y_f and its own z only)"
-        )
-    return pitch, yaw
 
 
 def _quintic_blend(p0, v0, a0, p1, T: float, times: np.ndarray) -> np.ndarray:

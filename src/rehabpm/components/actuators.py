@@ -18,8 +18,9 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import Positive4, joints_port
+from rehabpm.components._common import joints_port
 from rehabpm.rt import Component, Freshness, PortSpec
+from rehabpm.schema import Positive4
 
 
 class ActuatorCardProperties(BaseModel):

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import Finite4, joints_port
+from rehabpm.components._common import joints_port
 from rehabpm.kinematics import inverse
 from rehabpm.rt import Component
+from rehabpm.schema import Finite4
 
 
 class EncoderCardProperties(BaseModel):

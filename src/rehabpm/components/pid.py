@@ -22,8 +22,9 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import Finite4, NonNegative4, Positive4, joints_port
+from rehabpm.components._common import joints_port
 from rehabpm.rt import Component, Freshness
+from rehabpm.schema import Finite4, NonNegative4, Positive4
 
 
 class PassivityPIDProperties(BaseModel):

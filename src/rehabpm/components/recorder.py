@@ -3,7 +3,7 @@
 The loop never waits on recording: each cycle packs one row (the executor's
 time, the connected signals, the twin's truth when a ``truth`` resource is
 given) and offers it to a bounded ring. A full ring drops the row and counts
-it. Writing the rows to a file (:mod:`rehabpm.bridges.recording`) happens on
+it. Writing the rows to a file (:mod:`rehabpm.recording.writer`) happens on
 another thread in a lockstep run (a :class:`~rehabpm.rt.handoff.SnapshotRing`)
 and in another process in a real-time run (a shared-memory
 :class:`~rehabpm.rt.shm.SharedRing`; the safety events go along through a

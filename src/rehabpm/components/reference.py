@@ -6,8 +6,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from rehabpm.components._common import Finite4, Positive, pose_port
+from rehabpm.components._common import pose_port
 from rehabpm.rt import Component
+from rehabpm.schema import Finite4, Positive
 from rehabpm.trajectories import (
     Hold,
     Sinusoid,

@@ -40,8 +40,9 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from rehabpm.components._common import NonNegative, Positive, Positive4, joints_port, pose_port
+from rehabpm.components._common import joints_port, pose_port
 from rehabpm.rt import Component, Freshness, PortSpec
+from rehabpm.schema import NonNegative, Positive, Positive4
 
 __all__ = [
     "FaultCode",

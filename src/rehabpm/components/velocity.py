@@ -18,8 +18,9 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import Positive4, joints_port
+from rehabpm.components._common import joints_port
 from rehabpm.rt import Component, Freshness
+from rehabpm.schema import Positive4
 
 
 class VelocityEstimationProperties(BaseModel):

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm.components.safety import Homing
-from rehabpm.experiments.runner import (
+from rehabpm.run import (
     REPO,
     load_deployment,
     movement_properties,
@@ -613,7 +613,7 @@ def kill_a_recording_run(out: Path, *, segments: int = 3, timeout_s: float = 60.
 
 
 def _killed_recording(folder: Path) -> Outcome:
-    from rehabpm.bridges.mcap import read_bag
+    from rehabpm.recording.mcap import read_bag
 
     out = folder / "killed"
     kill_a_recording_run(out)
@@ -643,7 +643,7 @@ def _disk_full(_: Path) -> Outcome:
 
         return write
 
-    from rehabpm.bridges import mcap
+    from rehabpm.recording import mcap
 
     original = mcap.Ros2BagWriter.write
     with tempfile.TemporaryDirectory() as tmp:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm import analysis
-from rehabpm.experiments.runner import (
+from rehabpm.run import (
     REPO,
     load_deployment,
     movement_properties,
@@ -73,7 +73,7 @@ def _stamps_equal(a: np.ndarray, b: np.ndarray, what: str) -> None:
 
 def load_recording(directory: str | Path) -> Recording:
     """Read a recording written by ``rehabpm run --out`` (a rosbag2 MCAP directory)."""
-    from rehabpm.bridges.mcap import read_bag
+    from rehabpm.recording.mcap import read_bag
 
     directory = Path(directory)
     series: dict[str, list] = {}

@@ -6,11 +6,13 @@ actuated coordinates ``q = (q13, q23, q33, q42)``. One pose in, one value out
 """
 
 from rehabpm.kinematics._core import (
+    JOINT_NAMES,
+    POSE_NAMES,
+    POSE_UNITS,
     InvalidInputError,
     KinematicsError,
     Status,
     UnreachableError,
-    rotation_f_m,
     transform_f_m,
 )
 from rehabpm.kinematics.forward import ForwardResult, forward, forward_full
@@ -22,9 +24,19 @@ from rehabpm.kinematics.jacobian import (
     singularity_indices,
 )
 from rehabpm.kinematics.limbs import JointCoordinates, LimbFrames, inverse_full, limb_frames
+from rehabpm.kinematics.rotations import (
+    matrix_from_quaternion,
+    pitch_yaw_from_quaternion,
+    quaternion_from_matrix,
+    quaternion_from_pitch_yaw,
+    rotation_f_m,
+)
 from rehabpm.kinematics.workspace import WorkspaceMap, workspace
 
 __all__ = [
+    "JOINT_NAMES",
+    "POSE_NAMES",
+    "POSE_UNITS",
     "ForwardResult",
     "InvalidInputError",
     "InverseResult",
@@ -41,7 +53,11 @@ __all__ = [
     "jacobian",
     "joint_velocity",
     "limb_frames",
+    "matrix_from_quaternion",
+    "pitch_yaw_from_quaternion",
     "pose_velocity",
+    "quaternion_from_matrix",
+    "quaternion_from_pitch_yaw",
     "rotation_f_m",
     "singularity_indices",
     "transform_f_m",

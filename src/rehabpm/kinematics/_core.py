@@ -13,8 +13,12 @@ from enum import IntEnum
 import numpy as np
 
 from rehabpm.geometry import Geometry
+from rehabpm.kinematics.rotations import rotation_f_m
 
 __all__ = [
+    "JOINT_NAMES",
+    "POSE_NAMES",
+    "POSE_UNITS",
     "InvalidInputError",
     "KinematicsError",
     "Status",
@@ -22,6 +26,7 @@ __all__ = [
 ]
 
 JOINT_NAMES = ("q13", "q23", "q33", "q42")
+"""Actuated coordinates in column order: the three UPS leg lengths, then the RPU leg's, m."""
 POSE_NAMES = ("x", "z", "pitch", "yaw")
 POSE_UNITS = ("m", "m", "rad", "rad")
 
@@ -121,23 +126,6 @@ def describe_sample(values: tuple[float, ...] | np.ndarray, names: tuple[str, ..
 # --------------------------------------------------------------------------- #
 # Rotations and limb vectors (vectorised)
 # --------------------------------------------------------------------------- #
-
-
-def rotation_f_m(pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """``R_f_m = Ry(pitch) @ Rz(yaw)``, shape ``(..., 3, 3)``."""
-    ct, st = np.cos(pitch), np.sin(pitch)
-    cp, sp = np.cos(yaw), np.sin(yaw)
-    R = np.empty((*np.shape(pitch), 3, 3))
-    R[..., 0, 0] = ct * cp
-    R[..., 0, 1] = -ct * sp
-    R[..., 0, 2] = st
-    R[..., 1, 0] = sp
-    R[..., 1, 1] = cp
-    R[..., 1, 2] = 0.0
-    R[..., 2, 0] = -st * cp
-    R[..., 2, 1] = st * sp
-    R[..., 2, 2] = ct
-    return R
 
 
 def transform_f_m(pose: np.ndarray) -> np.ndarray:

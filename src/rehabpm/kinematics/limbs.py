@@ -32,9 +32,9 @@ from rehabpm.kinematics._core import (
     as_samples,
     leg_vectors,
     limit_status,
-    rotation_f_m,
     unreachable_pose_error,
 )
+from rehabpm.kinematics.rotations import rotation_f_m
 
 __all__ = [
     "RPU_DH",

@@ -46,6 +46,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from rehabpm.rt.component import Component, ComponentError
 from rehabpm.rt.executors import OverrunPolicy
 from rehabpm.rt.graph import ConnectionSpec, Graph, GraphError
+from rehabpm.schema import NonNegative, validation_error_text
 
 __all__ = ["Activity", "Deployment", "DeploymentError"]
 
@@ -63,7 +64,7 @@ class Activity(BaseModel):
     lock_memory: bool = True
     overrun_policy: Literal["count", "skip", "fault"] = "count"
     fault_after: Annotated[int, Field(ge=1)] = 10
-    spin_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 0.0
+    spin_s: NonNegative = 0.0
 
 
 class _ComponentSpec(BaseModel):
@@ -144,11 +145,7 @@ class Deployment:
         try:
             spec = _DeploymentSpec.model_validate(dict(raw))
         except ValidationError as exc:
-            lines = [f"{where}: invalid deployment"]
-            for item in exc.errors():
-                key = ".".join(str(p) for p in item["loc"]) or "(file)"
-                lines.append(f"  {key}: {item['msg']}")
-            raise DeploymentError("\n".join(lines)) from None
+            raise DeploymentError(validation_error_text(where, exc, "deployment")) from None
         try:
             return cls(spec, source, registry)
         except (ComponentError, GraphError, ValueError) as exc:

@@ -11,7 +11,7 @@ import os
 # user's own MUJOCO_GL (osmesa, glfw) wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from rehabpm.twin.mjcf import ModelOptions, build_mjcf
+from rehabpm.description.mjcf import ModelOptions, build_mjcf
 from rehabpm.twin.twin import Twin, TwinOptions, TwinState
 
 __all__ = ["ModelOptions", "Twin", "TwinOptions", "TwinState", "build_mjcf"]

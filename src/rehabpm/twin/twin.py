@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from rehabpm.description.mjcf import ModelOptions, Names, build_mjcf
 from rehabpm.hardware.cards import (
     CardError,
     DigitalInputs,
@@ -41,7 +42,6 @@ from rehabpm.kinematics import inverse_full
 from rehabpm.kinematics.limbs import JointCoordinates, spherical_angles
 from rehabpm.robot import Robot
 from rehabpm.twin.drives import ElectricalModel, bridge_voltage_one, joint_force_per_amp
-from rehabpm.twin.mjcf import ModelOptions, Names, build_mjcf
 
 __all__ = ["Twin", "TwinOptions", "TwinState"]
 

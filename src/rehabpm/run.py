@@ -28,6 +28,7 @@ import numpy as np
 
 from rehabpm.components import REGISTRY
 from rehabpm.geometry import robot_file
+from rehabpm.paths import REPO
 from rehabpm.robot import Robot
 from rehabpm.rt import (
     CycleStatistics,
@@ -46,8 +47,6 @@ __all__ = [
     "run_deployment",
     "tracking_metrics",
 ]
-
-REPO = Path(__file__).resolve().parents[3]
 
 
 def load_deployment(path: str | Path) -> Deployment:
@@ -321,7 +320,7 @@ class _Recording:
 
     The writer is a thread of this process in a lockstep run, and a process of
     its own in a real-time run (``in_process=False``): a thread there would make
-    the loop wait for the GIL (:mod:`rehabpm.bridges.recording`).
+    the loop wait for the GIL (:mod:`rehabpm.recording.writer`).
     """
 
     def __init__(
@@ -346,7 +345,7 @@ class _Recording:
         if in_process:
             self.ring = SnapshotRing(rows, WIDTH)
         else:
-            from rehabpm.bridges.recording import RecorderProcess
+            from rehabpm.recording.writer import RecorderProcess
 
             self.process = RecorderProcess(rows, period_s, robot)
             self.ring = self.process.ring
@@ -374,7 +373,7 @@ class _Recording:
         return resources
 
     def start(self, directory: Path | None, loop_cpu: int | None = None) -> None:
-        from rehabpm.bridges.recording import RecordingWriter
+        from rehabpm.recording.writer import RecordingWriter
 
         if directory is None:
             return

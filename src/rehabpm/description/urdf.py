@@ -1,6 +1,6 @@
 """The URDF of the robot, generated from a :class:`~rehabpm.robot.Robot`, and the TF of every link.
 
-The model follows the twin's MJCF (:mod:`rehabpm.twin.mjcf`): every link frame is
+The model follows the twin's MJCF (:mod:`rehabpm.description.mjcf`): every link frame is
 the paper's DH frame (tables 1 and 2, :mod:`rehabpm.kinematics.limbs`) with its
 joint at zero, so a URDF joint value *is* the DH joint coordinate, and a link
 that exists in both models (same name) has the same pose.
@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from rehabpm.geometry import Geometry
-from rehabpm.kinematics import inverse_full, limb_frames
+from rehabpm.kinematics import JOINT_NAMES, inverse_full, limb_frames, quaternion_from_matrix
 from rehabpm.kinematics.limbs import (
     R_F_0,
     R_M_4,
@@ -57,10 +57,9 @@ if TYPE_CHECKING:
     from rehabpm.robot import BodyInertia, Robot
 
 __all__ = [
-    "ACTUATED_JOINT_NAMES",
     "JOINTS",
-    "JOINT_NAMES",
     "LINK_NAMES",
+    "URDF_JOINT_NAMES",
     "UrdfJoint",
     "build_urdf",
     "joint_positions",
@@ -117,10 +116,9 @@ JOINTS = _tree()
 LINK_NAMES = ("base", *(joint.child for joint in JOINTS))
 """Every link name in tree order (27)."""
 
-JOINT_NAMES = tuple(joint.name for joint in JOINTS if joint.kind != "fixed")
+URDF_JOINT_NAMES = tuple(joint.name for joint in JOINTS if joint.kind != "fixed")
 """The 22 moving joints ``q11 .. q16, q21 .. q26, q31 .. q36, q41 .. q44``."""
 
-ACTUATED_JOINT_NAMES = ("q13", "q23", "q33", "q42")
 
 _PARENTS = tuple(joint.parent for joint in JOINTS)
 _CHILDREN = tuple(joint.child for joint in JOINTS)
@@ -153,45 +151,6 @@ def _rpy(R: np.ndarray) -> np.ndarray:
     return _snap([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
 
 
-def _quaternions_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(x, y, z, w)``, ``w >= 0``, of rotations ``(n, 3, 3)``; ``(n, 4)``.
-
-    Shepperd's method: of the four ways to take the square root, each row uses
-    the one with the largest radicand (no cancellation near 180 degrees).
-    """
-    r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
-    # Radicands 4 x^2, 4 y^2, 4 z^2, 4 w^2 and the pairwise products they pair with.
-    radicands = np.stack(
-        [
-            1.0 + r00 - r11 - r22,
-            1.0 - r00 + r11 - r22,
-            1.0 - r00 - r11 + r22,
-            1.0 + r00 + r11 + r22,
-        ],
-        axis=-1,
-    )
-    xy = R[:, 0, 1] + R[:, 1, 0]
-    xz = R[:, 0, 2] + R[:, 2, 0]
-    yz = R[:, 1, 2] + R[:, 2, 1]
-    wx = R[:, 2, 1] - R[:, 1, 2]
-    wy = R[:, 0, 2] - R[:, 2, 0]
-    wz = R[:, 1, 0] - R[:, 0, 1]
-    # Row k of ``products`` is 4 q_k q, for k = x, y, z, w.
-    products = np.stack(
-        [
-            np.stack([radicands[:, 0], xy, xz, wx], axis=-1),
-            np.stack([xy, radicands[:, 1], yz, wy], axis=-1),
-            np.stack([xz, yz, radicands[:, 2], wz], axis=-1),
-            np.stack([wx, wy, wz, radicands[:, 3]], axis=-1),
-        ],
-        axis=1,
-    )
-    best = np.argmax(radicands, axis=-1)
-    q = products[np.arange(len(R)), best]
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[:, 3:4] < 0.0, -q, q)
-
-
 def _checked_pose(pose: object, what: str) -> np.ndarray:
     """``pose`` as a finite ``(4,)`` float array, or a ValueError naming ``what``."""
     try:
@@ -221,7 +180,7 @@ def joint_positions(geometry: Geometry, pose: object) -> tuple[tuple[str, ...], 
         pose: ``(4,)`` ``(x, z, pitch, yaw)``, m and rad; limits are not checked.
 
     Returns:
-        :data:`JOINT_NAMES` and their values ``(22,)`` (``q_i3`` and ``q42`` in m,
+        :data:`URDF_JOINT_NAMES` and their values ``(22,)`` (``q_i3`` and ``q42`` in m,
         the others in rad).
 
     Raises:
@@ -229,7 +188,7 @@ def joint_positions(geometry: Geometry, pose: object) -> tuple[tuple[str, ...], 
     """
     pose = _checked_pose(pose, "joint_positions")
     joints = inverse_full(geometry, pose, check_limits=False)
-    return JOINT_NAMES, np.concatenate([joints.ups.reshape(-1), joints.rpu])
+    return URDF_JOINT_NAMES, np.concatenate([joints.ups.reshape(-1), joints.rpu])
 
 
 def tf_transforms(
@@ -266,7 +225,7 @@ def tf_transforms(
     R_f_parent = parents[:, :3, :3]
     R_parent_child = np.swapaxes(R_f_parent, -1, -2) @ children[:, :3, :3]
     p_parent_child = np.einsum("nji,nj->ni", R_f_parent, children[:, :3, 3] - parents[:, :3, 3])
-    quaternions = _quaternions_xyzw(R_parent_child)
+    quaternions = quaternion_from_matrix(R_parent_child)
     return list(zip(_PARENTS, _CHILDREN, p_parent_child, quaternions, strict=True))
 
 
@@ -476,8 +435,8 @@ _TREE_COMMENT = (
     "`base`. Each UPS branch ends in ups{i}_mount (the DH frame {6}, fixed to the platform",
     "at a_i) instead of reaching `platform`; nothing here enforces the closure. The loops",
     "close because the TF of every link is published from the kinematics",
-    "(rehabpm.bridges.urdf.tf_transforms), or robot_state_publisher is fed all 22 joint",
-    "values that the kinematics computes (rehabpm.bridges.urdf.joint_positions).",
+    "(rehabpm.description.urdf.tf_transforms), or robot_state_publisher is fed all 22 joint",
+    "values that the kinematics computes (rehabpm.description.urdf.joint_positions).",
     "Link frames are the DH frames of the paper's tables 1 and 2 at zero joint value;",
     "joint values are the DH coordinates; actuated: q13, q23, q33, q42 (m).",
     "Passive joints: effort and velocity 0 (no actuator).",
@@ -522,8 +481,8 @@ def build_urdf(robot: Robot) -> str:
             if joint.kind == "revolute" and np.hypot(p[0], p[1]) > _ZERO_BELOW:
                 raise ValueError(f"build_urdf: joint {joint.name} has a DH offset a != 0")
             ET.SubElement(element, "axis", xyz=_fmt(R.T @ np.array([0.0, 0.0, 1.0])))
-            if joint.name in ACTUATED_JOINT_NAMES:
-                k = ACTUATED_JOINT_NAMES.index(joint.name)
+            if joint.name in JOINT_NAMES:
+                k = JOINT_NAMES.index(joint.name)
                 _limit(element, g.q_min_m[k], g.q_max_m[k], force_n[k], speed_m_s[k])
             else:
                 _limit(element, *angle_limits[joint.name], 0.0, 0.0)
@@ -537,7 +496,7 @@ def build_urdf(robot: Robot) -> str:
     ET.indent(root, space="  ")
     header = (
         '<?xml version="1.0"?>\n'
-        f"<!-- Generated by rehabpm (rehabpm.bridges.urdf.build_urdf) from the robot "
+        f"<!-- Generated by rehabpm (rehabpm.description.urdf.build_urdf) from the robot "
         f"description {robot.name!r}; do not edit: regenerate it (`rehabpm urdf`). -->\n"
     )
     return header + ET.tostring(root, encoding="unicode") + "\n"

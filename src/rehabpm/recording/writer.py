@@ -2,7 +2,7 @@
 
 The :class:`~rehabpm.components.recorder.Recorder` component offers one row
 per cycle to a bounded ring; :class:`RecordingWriter` drains it every
-``poll_s`` and writes ROS 2 messages (:mod:`rehabpm.bridges.mcap`), stamped
+``poll_s`` and writes ROS 2 messages (:mod:`rehabpm.recording.mcap`), stamped
 with the executor's clock. In a lockstep run it is a thread of the run's
 process (the ring a :class:`~rehabpm.rt.handoff.SnapshotRing`); in a
 real-time run it is a process of its own (:class:`RecorderProcess`, the ring
@@ -36,21 +36,18 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabpm.bridges.mcap import Ros2BagWriter, joint_state, pose_stamped, typestore
 from rehabpm.components.recorder import WIDTH, column
-from rehabpm.kinematics import forward
+from rehabpm.kinematics import JOINT_NAMES, forward, quaternion_from_pitch_yaw
+from rehabpm.recording.mcap import Ros2BagWriter, joint_state, pose_stamped, typestore
 
 __all__ = [
     "FRAME_ID",
-    "JOINT_NAMES",
     "TOPICS",
     "EventMailbox",
     "RecorderProcess",
     "RecordingWriter",
-    "pose_quaternion",
 ]
 
-JOINT_NAMES = ("q13", "q23", "q33", "q42")
 FRAME_ID = "base"
 TOPICS = {
     "/joint_states": "sensor_msgs/msg/JointState",
@@ -61,13 +58,6 @@ TOPICS = {
     "/pose_measured": "geometry_msgs/msg/PoseStamped",
     "/safety/events": "std_msgs/msg/String",
 }
-
-
-def pose_quaternion(pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` of ``Ry(pitch) Rz(yaw)``."""
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (sp * sy, sp * cy, cp * sy, cp * cy)
 
 
 class RecordingWriter:
@@ -205,7 +195,7 @@ class RecordingWriter:
             for topic, pose in poses:
                 if not np.all(np.isfinite(pose)):
                     continue
-                qx, qy, qz, qw = pose_quaternion(float(pose[2]), float(pose[3]))
+                qx, qy, qz, qw = quaternion_from_pitch_yaw(float(pose[2]), float(pose[3]))
                 message = pose_stamped(
                     stamp, float(pose[0]), 0.0, float(pose[1]), qx, qy, qz, qw, FRAME_ID
                 )
@@ -222,7 +212,7 @@ class RecordingWriter:
 # load for as long as the fair scheduler keeps the writer off a CPU
 # (rt.realtime.helper_setup). A real-time run's recorder therefore offers its
 # rows to a shared-memory ring (rt.shm.SharedRing) and a sidecar process
-# ``python -m rehabpm.bridges.recording CONFIG`` writes the bag.
+# ``python -m rehabpm.recording.writer CONFIG`` writes the bag.
 
 READY, CLOSED, FAILED = 1, 0, 2
 """Flag bits of the row ring: the sidecar is writing / the run ended / writing failed."""
@@ -323,10 +313,10 @@ class RecorderProcess:
     """The run's side of a recorder sidecar: the shared ring, the events, the process."""
 
     def __init__(self, rows: int, period_s: float, robot) -> None:
-        from rehabpm.bridges.sidecar import Sidecar
         from rehabpm.components.recorder import WIDTH
         from rehabpm.components.safety import FaultCode
         from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+        from rehabpm.rt.sidecar import Sidecar
 
         self.robot = robot
         self.ring = SharedRing(new_name("rec"), rows, WIDTH, create=True)
@@ -336,7 +326,7 @@ class RecorderProcess:
         except BaseException:
             self.ring.close()
             raise
-        self._sidecar = Sidecar("rehabpm.bridges.recording", "the recorder")
+        self._sidecar = Sidecar("rehabpm.recording.writer", "the recorder")
         self._error: str | None = None
         self._checks = 0
 
@@ -445,6 +435,6 @@ class _Sidecar:
 if __name__ == "__main__":
     import sys
 
-    from rehabpm.bridges.sidecar import sidecar_main
+    from rehabpm.rt.sidecar import sidecar_main
 
     sidecar_main(sys.argv[1:], _Sidecar)

@@ -77,7 +77,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 import re
 from collections.abc import Iterator, Mapping, Sequence
@@ -115,7 +114,6 @@ __all__ = [
     "bag_topics",
     "joint_state",
     "pose_stamped",
-    "quaternion_from_rotation",
     "read_bag",
     "recover",
     "typestore",
@@ -218,36 +216,6 @@ def pose_stamped(
         ),
     )
     return types["geometry_msgs/msg/PoseStamped"](header=_header(stamp_ns, frame_id), pose=pose)
-
-
-def quaternion_from_rotation(R) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` (ROS order) of the rotation matrix ``R``, with ``w >= 0``."""
-    R = np.asarray(R, dtype=np.float64)
-    if R.shape != (3, 3):
-        raise ValueError(f"quaternion_from_rotation: expected a 3x3 matrix, got {R.shape}")
-    trace = R[0, 0] + R[1, 1] + R[2, 2]
-    # Shepperd: divide by the largest of the four candidate components.
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        w, x = 0.25 * s, (R[2, 1] - R[1, 2]) / s
-        y, z = (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        w, x = (R[2, 1] - R[1, 2]) / s, 0.25 * s
-        y, z = (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] >= R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        w, x = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s
-        y, z = 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        w, x = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s
-        y, z = (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    if q[3] < 0.0:
-        q = -q
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 # ------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ A deployment names its groups::
 Each group runs in its own process (``rehabpm node DEPLOYMENT --group NAME``).
 A connection between groups becomes a DDS topic
 ``rt/rehabpm/<deployment>/<component>/<port>`` of
-:class:`~rehabpm.bridges.ros2_msgs.PortSample` (the sender's executor time, a
+:class:`~rehabpm.ros2.msgs.PortSample` (the sender's executor time, a
 sequence number, the value). In the sending process a ``RemoteOutput`` takes
 the port's value every cycle; in the receiving one a ``RemoteInput`` named
 like the source component gives the same port, so the rest of the file
@@ -39,7 +39,7 @@ groups): a receiving process starts when every remote input has its first
 sample, a sending one when every remote output has its readers.
 
 The DDS side runs in a sidecar process per group (``python -m
-rehabpm.bridges.distributed``), as for the ROS 2 bridge, and meets the loop
+rehabpm.distributed.transport``), as for the ROS 2 bridge, and meets the loop
 in shared memory (:mod:`rehabpm.rt.shm`).
 """
 
@@ -56,12 +56,12 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from rehabpm.bridges import ros2_msgs as msg
-from rehabpm.bridges.dds import NetworkOptions, participant, ros2_qos
-from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
+from rehabpm.ros2 import msgs as msg
+from rehabpm.ros2.dds import NetworkOptions, participant, ros2_qos
 from rehabpm.rt import Component, Deployment, DeploymentError, PortSpec
 from rehabpm.rt.realtime import helper_setup
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+from rehabpm.rt.sidecar import Sidecar, SidecarError, sidecar_main
 
 __all__ = [
     "DistributedSpec",
@@ -504,7 +504,7 @@ class DistributedTransport:
         self.upstream_ends = SharedBlock(new_name("end"), 1 << 12, create=True)
         self.announce = SharedBlock(new_name("ann"), 1 << 10, create=True)
         self.ends_at_s = ends_at_s
-        self._sidecar = Sidecar("rehabpm.bridges.distributed", f"group {group!r}'s DDS sidecar")
+        self._sidecar = Sidecar("rehabpm.distributed.transport", f"group {group!r}'s DDS sidecar")
         self._stop = threading.Event()
         self._watch: threading.Thread | None = None
         self.startup: dict[str, Any] = {}
@@ -856,7 +856,7 @@ def _sample(row: np.ndarray, seq: int) -> msg.PortSample:
 
 
 def main(argv: list[str]) -> None:
-    """The sidecar of one group: ``python -m rehabpm.bridges.distributed CONFIG.json``."""
+    """The sidecar of one group: ``python -m rehabpm.distributed.transport CONFIG.json``."""
     sidecar_main(argv, _Sidecar)
 
 

@@ -28,7 +28,7 @@ wins: the readers keep one sample), so a flood of commands costs the loop
 nothing more than a slow stream.
 
 Nothing here runs on the real-time thread, nor in its process: the bridge is
-a sidecar process (``python -m rehabpm.bridges.ros2``) that the run starts
+a sidecar process (``python -m rehabpm.ros2.bridge``) that the run starts
 and stops. In the same process its Python work (kinematics of every state,
 serialization, DDS calls) held the GIL for milliseconds at a time and the
 loop's wake-up p99 went from about 0.2 ms to 3-4 ms (docs/ros2.md). The loop
@@ -61,11 +61,12 @@ from typing import Any
 
 import numpy as np
 
-from rehabpm.bridges import ros2_msgs as msg
-from rehabpm.bridges.dds import NetworkOptions, latest_only_qos, participant, ros2_qos
-from rehabpm.bridges.sidecar import Sidecar, SidecarError, sidecar_main
+from rehabpm.kinematics import JOINT_NAMES, pitch_yaw_from_quaternion, quaternion_from_pitch_yaw
+from rehabpm.ros2 import msgs as msg
+from rehabpm.ros2.dds import NetworkOptions, latest_only_qos, participant, ros2_qos
 from rehabpm.rt.realtime import helper_setup
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+from rehabpm.rt.sidecar import Sidecar, SidecarError, sidecar_main
 
 __all__ = [
     "COMMAND_TOPICS",
@@ -196,7 +197,7 @@ class SharedReferenceInbox:
 
 
 class Ros2Bridge:
-    """Attach to a run (:func:`rehabpm.experiments.runner.run_deployment` ``attachments``)."""
+    """Attach to a run (:func:`rehabpm.run.run_deployment` ``attachments``)."""
 
     name = "ros2"
 
@@ -220,7 +221,7 @@ class Ros2Bridge:
         from rehabpm.trajectories import Hold
 
         self.inbox = SharedReferenceInbox(self.commands, self.acks, Hold(self.hold_pose))
-        self._sidecar = Sidecar("rehabpm.bridges.ros2", "the ROS 2 bridge")
+        self._sidecar = Sidecar("rehabpm.ros2.bridge", "the ROS 2 bridge")
         self._stop = threading.Event()
         self._status_thread: threading.Thread | None = None
 
@@ -341,7 +342,7 @@ class Ros2Bridge:
 
 class _Sidecar:
     def __init__(self, config: dict) -> None:
-        from rehabpm.bridges.urdf import build_urdf
+        from rehabpm.description.urdf import build_urdf
         from rehabpm.robot import Robot
         from rehabpm.trajectories import Hold
 
@@ -485,9 +486,8 @@ class _Sidecar:
         )
 
     def _publish_state(self, row: np.ndarray, received: float) -> None:
-        from rehabpm.bridges.recording import pose_quaternion
-        from rehabpm.bridges.urdf import JOINT_NAMES, joint_positions, tf_transforms
         from rehabpm.components.recorder import column
+        from rehabpm.description.urdf import URDF_JOINT_NAMES, joint_positions, tf_transforms
         from rehabpm.kinematics import forward, pose_velocity
 
         t_row = float(row[0])
@@ -510,14 +510,14 @@ class _Sidecar:
             pose_dot = np.asarray(pose_velocity(self.geometry, pose, v), dtype=float)
             _, ahead = joint_positions(self.geometry, pose + h * pose_dot)
             velocities = (ahead - positions) / h
-        actuated = [JOINT_NAMES.index(n) for n in ("q13", "q23", "q33", "q42")]
+        actuated = [URDF_JOINT_NAMES.index(n) for n in JOINT_NAMES]
         positions[actuated] = q
         velocities[actuated] = v
         self.writers["/joint_states"].write(msg.JointState(
-            header=header, name=list(JOINT_NAMES), position=positions.tolist(),
+            header=header, name=list(URDF_JOINT_NAMES), position=positions.tolist(),
             velocity=velocities.tolist(),
         ))  # fmt: skip
-        qx, qy, qz, qw = pose_quaternion(float(pose[2]), float(pose[3]))
+        qx, qy, qz, qw = quaternion_from_pitch_yaw(float(pose[2]), float(pose[3]))
         self.writers["/platform_pose"].write(msg.PoseStamped(header=header, pose=msg.Pose(
             position=msg.Point(x=float(pose[0]), y=0.0, z=float(pose[1])),
             orientation=msg.Quaternion(x=qx, y=qy, z=qz, w=qw),
@@ -673,7 +673,6 @@ def _percentiles(samples_ns: list[int]) -> dict | None:
 
 def pose_of(message: msg.PoseStamped) -> np.ndarray:
     """``(x, z, pitch, yaw)`` of a PoseStamped in frame ``base``; y and roll are refused."""
-    from rehabpm.trajectories import pitch_yaw_from_quaternion
 
     if message.header.frame_id not in ("", FRAME_ID):
         raise ValueError(
@@ -709,7 +708,7 @@ def joint_waypoints(message: msg.JointTrajectory) -> tuple[np.ndarray, np.ndarra
 
 
 def main(argv: list[str]) -> None:
-    """The sidecar: ``python -m rehabpm.bridges.ros2 CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
+    """The sidecar: ``python -m rehabpm.ros2.bridge CONFIG.json`` (:class:`Ros2Bridge` runs it)."""
     sidecar_main(argv, _Sidecar)
 
 
