@@ -1,6 +1,92 @@
-"""rehabpm: software of the 4-DoF 3UPS+RPU parallel manipulator for lower-limb rehabilitation."""
+"""rehabpm: software of the 4-DoF 3UPS+RPU parallel manipulator for lower-limb rehabilitation.
 
-from rehabpm.geometry import Geometry
+The facade: what a user's script needs, importable from ``rehabpm``::
 
-__all__ = ["Geometry", "__version__"]
-__version__ = "0.1.0"
+    import rehabpm
+
+    run = rehabpm.run_deployment(rehabpm.PAPER_DEPLOYMENT, duration_s=20.0)
+    print(run.summary.status, run.summary.tracking.rms_error_m)
+
+Names are loaded when first used (PEP 562), so ``import rehabpm.kinematics``
+does not load MuJoCo, and a sidecar process does not load the twin.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from rehabpm.version import __version__
+
+if TYPE_CHECKING:  # what type checkers and IDEs see; at run time, __getattr__ below
+    from rehabpm.components.safety import FaultCode, Reaction, SafetyMode
+    from rehabpm.geometry import Geometry
+    from rehabpm.kinematics import forward, inverse, inverse_full, jacobian
+    from rehabpm.paths import PAPER_DEPLOYMENT, deployment_file
+    from rehabpm.robot import Robot
+    from rehabpm.rt import ExecutorKind, FaultKind, RunStatus
+    from rehabpm.run import Attachment, Run, RunHooks, load_deployment, run_deployment
+    from rehabpm.summary import RunSummary
+    from rehabpm.twin import Twin
+
+_HOMES = {
+    "Geometry": "rehabpm.geometry",
+    "Robot": "rehabpm.robot",
+    "Twin": "rehabpm.twin",
+    "forward": "rehabpm.kinematics",
+    "inverse": "rehabpm.kinematics",
+    "inverse_full": "rehabpm.kinematics",
+    "jacobian": "rehabpm.kinematics",
+    "PAPER_DEPLOYMENT": "rehabpm.paths",
+    "deployment_file": "rehabpm.paths",
+    "load_deployment": "rehabpm.run",
+    "run_deployment": "rehabpm.run",
+    "Run": "rehabpm.run",
+    "RunHooks": "rehabpm.run",
+    "Attachment": "rehabpm.run",
+    "RunSummary": "rehabpm.summary",
+    "RunStatus": "rehabpm.rt",
+    "ExecutorKind": "rehabpm.rt",
+    "FaultKind": "rehabpm.rt",
+    "FaultCode": "rehabpm.components.safety",
+    "Reaction": "rehabpm.components.safety",
+    "SafetyMode": "rehabpm.components.safety",
+}
+
+__all__ = [
+    "PAPER_DEPLOYMENT",
+    "Attachment",
+    "ExecutorKind",
+    "FaultCode",
+    "FaultKind",
+    "Geometry",
+    "Reaction",
+    "Robot",
+    "Run",
+    "RunHooks",
+    "RunStatus",
+    "RunSummary",
+    "SafetyMode",
+    "Twin",
+    "__version__",
+    "deployment_file",
+    "forward",
+    "inverse",
+    "inverse_full",
+    "jacobian",
+    "load_deployment",
+    "run_deployment",
+]
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'rehabpm' has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_HOMES])

@@ -7,12 +7,12 @@ pose (brakes engaged, amplifiers off, counters at 0); the components reach
 it only through its cards (resources ``encoder``, ``dac``, ``dio``) and the
 robot description (``robot``).
 
-``summary.json``::
-
-    tracking.{mean,rms,max_abs}_error_m   four numbers each, measured - reference
-    cycle.compute_us {median, p99, p99_9, max}; cycle.wakeup_latency_us (realtime)
-    cycle.overruns, executor {kind, period_s, realtime: what took effect}
-    realtime_factor, status, fault, software {rehabpm, git}
+:func:`run_deployment` returns a :class:`Run`, whose ``summary`` is a
+:class:`~rehabpm.summary.RunSummary` (``summary.json`` is its ``to_dict()``).
+What joins a run from outside the loop (the ROS 2 bridge, a distributed
+group's transport) is an :class:`Attachment`; what tests and the fault
+campaign reach into (the twin, the homing state, a hook before each period,
+the recording's bag writer) is a :class:`RunHooks`.
 """
 
 from __future__ import annotations
@@ -22,30 +22,54 @@ import subprocess
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from rehabpm.analysis import tracking_errors
 from rehabpm.components import REGISTRY
+from rehabpm.components.recorder import WIDTH, Recorder, wiring
+from rehabpm.components.reference import ReferenceInbox
+from rehabpm.components.safety import Homing, SafetyLog, SafetyMode, SafetyMonitor
 from rehabpm.geometry import robot_file
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot
 from rehabpm.rt import (
+    Component,
+    ConnectionSpec,
     CycleStatistics,
     Deployment,
     DeploymentError,
+    Executor,
+    Graph,
     LockstepExecutor,
     OverrunPolicy,
     RealtimeExecutor,
     RunResult,
+    RunStatus,
 )
+from rehabpm.rt.handoff import SnapshotRing
+from rehabpm.summary import (
+    CycleSummary,
+    ExecutorSummary,
+    RunSummary,
+    SafetyEventRecord,
+    SafetySummary,
+    TrackingSummary,
+    TwinFinal,
+)
+from rehabpm.twin import Twin
+from rehabpm.version import __version__
 
 __all__ = [
+    "Attachment",
     "Run",
+    "RunHooks",
+    "final_safety_mode",
     "load_deployment",
     "movement_properties",
+    "robot_of",
     "run_deployment",
-    "tracking_metrics",
 ]
 
 
@@ -65,6 +89,7 @@ def load_deployment(path: str | Path) -> Deployment:
 
 
 def robot_of(deployment: Deployment) -> Robot:
+    """The robot a deployment names (``robot = "paper"`` or a path beside the file)."""
     name = deployment.extra.get("robot", "paper")
     if not isinstance(name, str):
         raise DeploymentError(f"{deployment.source}: robot: expected a bundled name or a path")
@@ -81,16 +106,7 @@ def movement_properties(kind: str, **parameters: Any) -> dict:
     return {"reference": {"trajectory": {"kind": kind, "parameters": parameters}}}
 
 
-def tracking_metrics(measured: np.ndarray, reference: np.ndarray) -> dict:
-    """Mean, RMS and max |.| of ``measured - reference`` per joint, m (:mod:`rehabpm.analysis`)."""
-    from rehabpm.analysis import tracking_errors
-
-    return tracking_errors(measured, reference)
-
-
 def software_version() -> dict:
-    from rehabpm import __version__
-
     try:
         git = subprocess.run(
             ["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
@@ -101,12 +117,51 @@ def software_version() -> dict:
     return {"rehabpm": __version__, "git": git}
 
 
+class Attachment(Protocol):
+    """Something that joins a run from outside the loop (the ROS 2 bridge, a transport).
+
+    The run adds its components and connections to the graph and its resources
+    to the executor's, starts it before the loop and stops it after; ``stop()``'s
+    report goes into the summary under ``name``. ``close()`` releases what it
+    holds (shared memory) when the run ends before it started.
+    """
+
+    name: str
+
+    def extras(self) -> tuple[Sequence[Component], Sequence[ConnectionSpec]]: ...
+
+    def resources(self) -> Mapping[str, Any]: ...
+
+    def start(self, executor: Executor) -> None: ...
+
+    def stop(self) -> dict: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class RunHooks:
+    """What tests and the fault campaign reach into; a normal run needs none of it."""
+
+    twin: Twin | None = None
+    """Run on this twin instead of a fresh one (to inject faults into it)."""
+    homing: Homing | None = None
+    """The homing state; default: the operator confirmed the park pose (the twin starts there)."""
+    before_period: Callable[[Twin, float], None] | None = None
+    """Called with the twin and the time before each period of the plant."""
+    on_graph: Callable[[Graph], None] | None = None
+    """Called with the built graph before the run starts."""
+    bag_writer: Callable[..., Any] | None = None
+    """Factory of the recording's bag writer (default ``Ros2BagWriter``), for a writer
+    thread only (a lockstep run, or ``recorder_process=False``)."""
+
+
 @dataclass
 class Run:
     deployment: Deployment
     result: RunResult
-    summary: dict
-    graph: Any = None
+    summary: RunSummary
+    graph: Graph | None = None
 
 
 CARD_RESOURCES = ("encoder", "dac", "dio", "current_sense")
@@ -125,15 +180,13 @@ def run_deployment(
     activity: Mapping[str, Any] | None = None,
     properties: Mapping[str, Mapping[str, Any]] | None = None,
     record: bool | None = None,
-    twin=None,
-    homing=None,
-    plant_hook: Callable[[Any, float], None] | None = None,
-    context: dict | None = None,
-    attachments: Sequence[Any] = (),
     recorder_process: bool | None = None,
+    attachments: Sequence[Attachment] = (),
+    hooks: RunHooks | None = None,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
+    ``realtime`` chooses the executor (default: the file's ``[activity]``);
     ``activity`` overrides fields of the file's ``[activity]`` (e.g. ``priority=None``);
     ``properties`` merges properties over components' (``{"reference": {...}}``).
     ``record`` (default: when ``out_dir`` is given) adds a
@@ -142,15 +195,10 @@ def run_deployment(
     its writer is a process of its own in a real-time run and a thread in a
     lockstep one (``recorder_process`` chooses otherwise, e.g. to measure both).
     ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
-
-    ``attachments`` join the run from outside the loop (the ROS 2 bridge, the
-    transport of a distributed deployment): each has ``extras()`` (components
-    and connections), ``resources()``, ``start(executor)`` and ``stop() -> dict``,
-    whose result goes into the summary under its ``name``, and ``close()``, which
-    releases what it holds if the run ends before it started.
+    ``out_dir`` also gets ``safety_events.json`` and ``trace.npz``.
     """
-    from rehabpm.twin import Twin
-
+    hooks = hooks or RunHooks()
+    twin = hooks.twin
     recording = None
     try:
         deployment = path if isinstance(path, Deployment) else load_deployment(path)
@@ -175,19 +223,18 @@ def run_deployment(
         in_process = not (recorder_process and out_dir is not None)
         if record:
             recording = _Recording(
-                deployment, twin, robot, duration_s, activity_spec.period_s, in_process=in_process
-            )
-        if recording is not None:
+                deployment, twin, robot, duration_s, activity_spec.period_s,
+                in_process=in_process, bag_writer=hooks.bag_writer,
+            )  # fmt: skip
             components, connections = recording.extras()
             extra_components.extend(components)
             extra_connections.extend(connections)
         graph = deployment.build(extra_components, extra_connections)
-        if context is not None:
-            context["graph"] = graph
+        if hooks.on_graph is not None:
+            hooks.on_graph(graph)
         tracking = deployment.extra.get("tracking", {})
         trace = list(dict.fromkeys([*deployment.trace_ports, *(v for v in tracking.values())]))
-        from rehabpm.components.safety import Homing, SafetyLog
-
+        homing = hooks.homing
         if homing is None:
             # The twin starts at rest at the park (home) pose: the operator confirms it.
             homing = Homing()
@@ -201,36 +248,32 @@ def run_deployment(
             })  # fmt: skip
         for attachment in attachments:
             resources.update(attachment.resources())
-        if "reference_inbox" not in resources:
-            from rehabpm.components.reference import ReferenceInbox
-
-            resources["reference_inbox"] = (
-                ReferenceInbox()
-            )  # nobody sends: an ExternalReference holds
+        # Nobody sends without an attachment: an ExternalReference holds.
+        resources.setdefault("reference_inbox", ReferenceInbox())
         if recording is not None:
             resources.update(recording.resources())
             recording.safety_log = safety_log
-        activity = activity_spec
-        plant = twin if plant_hook is None or twin is None else _HookedPlant(twin, plant_hook)
+        hook = hooks.before_period
+        plant = twin if hook is None or twin is None else _HookedPlant(twin, hook)
         common = {
-            "period_s": activity.period_s,
+            "period_s": activity_spec.period_s,
             "plant": plant,
             "resources": resources,
             "trace": trace,
         }
         if use_realtime:
             executor = RealtimeExecutor(
-                graph, **common, priority=activity.priority, cpu=activity.cpu,
-                lock_memory=activity.lock_memory,
-                overrun_policy=OverrunPolicy(activity.overrun_policy),
-                fault_after=activity.fault_after, spin_s=activity.spin_s,
+                graph, **common, priority=activity_spec.priority, cpu=activity_spec.cpu,
+                lock_memory=activity_spec.lock_memory,
+                overrun_policy=OverrunPolicy(activity_spec.overrun_policy),
+                fault_after=activity_spec.fault_after, spin_s=activity_spec.spin_s,
             )  # fmt: skip
         else:
             executor = LockstepExecutor(graph, **common)
         if recording is not None:
             recording.start(
                 Path(out_dir) / "recording" if out_dir is not None else None,
-                loop_cpu=activity.cpu if use_realtime else None,
+                loop_cpu=activity_spec.cpu if use_realtime else None,
             )
     except BaseException:
         _close(attachments)  # they hold shared memory; none of them started
@@ -249,20 +292,19 @@ def run_deployment(
         for attachment in reversed(started):
             attached[attachment.name] = attachment.stop()
         _close([a for a in attachments if a not in started])
-    summary = summarise(deployment, result, tracking, twin)
-    summary.update(attached)
-    summary["fault_time_s"] = result.simulated_s if result.status == "fault" else None
-    summary["safety"] = {
-        "homing": homing.method,
-        "events": safety_log.to_dict(),
-        "final_mode": _final_mode(graph),
-    }
-    if recorded is not None:
-        summary["recording"] = recorded
+    summary = summarise(
+        deployment, result, tracking, twin,
+        safety=SafetySummary(
+            homing.method,
+            tuple(SafetyEventRecord.from_dict(e) for e in safety_log.to_dict()),
+            final_safety_mode(graph),
+        ),
+        recording=recorded, attachments=attached,
+    )  # fmt: skip
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         (out / "safety_events.json").write_text(json.dumps(
             [e.to_dict(with_data=True) for e in safety_log.events], indent=1) + "\n")  # fmt: skip
         np.savez_compressed(out / "trace.npz", time_s=result.trace_time_s, **{
@@ -271,48 +313,64 @@ def run_deployment(
     return Run(deployment, result, summary, graph)
 
 
-def summarise(deployment: Deployment, result: RunResult, tracking: dict, twin) -> dict:
-    stats = result.statistics
-    summary: dict = {
-        "deployment": deployment.name,
-        "source": str(deployment.source) if deployment.source else None,
-        "status": result.status,
-        "fault": result.fault,
-        "duration_s": result.simulated_s,
-        "wall_s": result.wall_s,
-        "realtime_factor": result.realtime_factor,
-        "executor": result.executor,
-        "cycle": {
-            "cycles": stats["cycles"],
-            "compute_us": stats["compute_us"],
-            "wakeup_latency_us": stats["wakeup_latency_us"],
-            "overruns": stats["overruns"],
-            "max_consecutive_overruns": stats["max_consecutive_overruns"],
-            "skipped_cycles": stats["skipped_cycles"],
-            "plant_us": stats["plant_us"],
-            "components_us": stats["components_us"],
-        },
-        "component_states": result.component_states,
-        "software": software_version(),
-    }
+def summarise(
+    deployment: Deployment,
+    result: RunResult,
+    tracking: Mapping[str, str],
+    twin: Twin | None,
+    *,
+    safety: SafetySummary,
+    recording: dict | None = None,
+    attachments: Mapping[str, Any] | None = None,
+) -> RunSummary:
+    """The :class:`RunSummary` of an executor's result."""
     measured = result.trace.get(tracking.get("measured", ""))
     reference = result.trace.get(tracking.get("reference", ""))
+    tracked = None
     if measured is not None and reference is not None and measured.shape[0]:
-        summary["tracking"] = {
+        tracked = TrackingSummary.from_dict({
             "measured": tracking["measured"], "reference": tracking["reference"],
-            **tracking_metrics(measured, reference),
-        }  # fmt: skip
-    if twin is None:
-        summary["twin_final"] = None
-        return summary
-    state = twin.state()
-    summary["twin_final"] = {
-        "brakes_engaged": state.brakes_engaged.tolist(),
-        "amplifier_enabled": state.amplifier_enabled,
-        "dac_volts": twin.dac.read_back().tolist(),
-        "closure_error_m": state.closure_error_m,
-    }
-    return summary
+            **tracking_errors(measured, reference),
+        })  # fmt: skip
+    final = None
+    if twin is not None:
+        state = twin.state()
+        final = TwinFinal(
+            tuple(bool(b) for b in state.brakes_engaged),
+            bool(state.amplifier_enabled),
+            np.asarray(twin.dac.read_back(), dtype=np.float64),
+            float(state.closure_error_m),
+        )
+    faulted = result.status is RunStatus.FAULT
+    return RunSummary(
+        deployment=deployment.name,
+        source=str(deployment.source) if deployment.source else None,
+        status=result.status,
+        fault=result.fault,
+        fault_kind=result.fault_kind,
+        fault_component=result.fault_component,
+        duration_s=result.simulated_s,
+        wall_s=result.wall_s,
+        realtime_factor=result.realtime_factor,
+        executor=ExecutorSummary.from_dict(result.executor),
+        cycle=CycleSummary.from_dict(result.statistics),
+        component_states=dict(result.component_states),
+        software=software_version(),
+        tracking=tracked,
+        twin_final=final,
+        fault_time_s=result.simulated_s if faulted else None,
+        safety=safety,
+        recording=recording,
+        attachments=dict(attachments or {}),
+    )
+
+
+def final_safety_mode(graph: Graph) -> SafetyMode | None:
+    """The mode the graph's safety monitor is in (``None`` without one)."""
+    for component in graph.order:
+        if isinstance(component, SafetyMonitor) and hasattr(component, "mode"):
+            return SafetyMode(component.mode)
+    return None
 
 
 class _Recording:
@@ -326,16 +384,14 @@ class _Recording:
     def __init__(
         self,
         deployment: Deployment,
-        twin,
+        twin: Twin | None,
         robot: Robot,
         duration_s: float,
         period_s: float,
         *,
         in_process: bool = True,
+        bag_writer: Callable[..., Any] | None = None,
     ):
-        from rehabpm.components.recorder import WIDTH, Recorder, wiring
-        from rehabpm.rt.handoff import SnapshotRing
-
         self.robot = robot
         self.connections = wiring(deployment, "recorder", "recording")  # refuses first
         # Room for the whole run up to 60 s of rows: a writer that falls behind
@@ -345,11 +401,13 @@ class _Recording:
         if in_process:
             self.ring = SnapshotRing(rows, WIDTH)
         else:
+            # mcap and rosbags are loaded only by runs that record.
             from rehabpm.recording.writer import RecorderProcess
 
             self.process = RecorderProcess(rows, period_s, robot)
             self.ring = self.process.ring
         self.twin = twin
+        self.bag_writer = bag_writer
         self.component = Recorder("recorder")
         self.writer = None
         self.safety_log = None
@@ -373,7 +431,7 @@ class _Recording:
         return resources
 
     def start(self, directory: Path | None, loop_cpu: int | None = None) -> None:
-        from rehabpm.recording.writer import RecordingWriter
+        from rehabpm.recording.writer import RecordingWriter  # as above: only when recording
 
         if directory is None:
             return
@@ -382,8 +440,9 @@ class _Recording:
             self.process.start(directory, loop_cpu)
             self.started = True
             return
+        options = {} if self.bag_writer is None else {"bag_writer": self.bag_writer}
         self.writer = RecordingWriter(
-            directory, self.ring, self.robot.geometry, events=self.safety_log
+            directory, self.ring, self.robot.geometry, events=self.safety_log, **options
         )
         self.writer.start()
 
@@ -405,7 +464,7 @@ class _Recording:
             self.process.close()
 
 
-def _close(attachments) -> None:
+def _close(attachments: Sequence[Attachment]) -> None:
     for attachment in attachments:
         attachment.close()
 
@@ -413,7 +472,7 @@ def _close(attachments) -> None:
 class _HookedPlant:
     """The twin, with a function called before each period (fault injection)."""
 
-    def __init__(self, twin, hook) -> None:
+    def __init__(self, twin: Twin, hook: Callable[[Twin, float], None]) -> None:
         self.twin = twin
         self.hook = hook
         self.time_s = 0.0
@@ -422,12 +481,3 @@ class _HookedPlant:
         self.hook(self.twin, self.time_s)
         self.twin.advance(duration_s)
         self.time_s += duration_s
-
-
-def _final_mode(graph) -> str | None:
-    from rehabpm.components.safety import SafetyMode, SafetyMonitor
-
-    for component in graph.order:
-        if isinstance(component, SafetyMonitor) and hasattr(component, "mode"):
-            return SafetyMode(component.mode).name
-    return None

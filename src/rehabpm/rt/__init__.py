@@ -14,12 +14,15 @@ from rehabpm.rt.deployment import Activity, Deployment, DeploymentError
 from rehabpm.rt.executors import (
     Clock,
     Executor,
+    ExecutorKind,
+    FaultKind,
     LockstepExecutor,
     OverrunPolicy,
     Plant,
     RealtimeExecutor,
     RunError,
     RunResult,
+    RunStatus,
 )
 from rehabpm.rt.graph import ConnectionSpec, Graph, GraphError
 from rehabpm.rt.ports import Freshness, InputPort, OutputPort, PortSpec
@@ -36,6 +39,8 @@ __all__ = [
     "Deployment",
     "DeploymentError",
     "Executor",
+    "ExecutorKind",
+    "FaultKind",
     "Freshness",
     "Graph",
     "GraphError",
@@ -49,4 +54,5 @@ __all__ = [
     "RealtimeExecutor",
     "RunError",
     "RunResult",
+    "RunStatus",
 ]

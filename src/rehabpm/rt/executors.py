@@ -16,7 +16,7 @@ reverse order, so the cards go to their safe state last in, first out.
 Fault handling: an exception in a component's ``update`` (the component
 goes to ``Exception``), or too many overruns in a row under the ``fault``
 policy, stops every component at once and ends the run with
-``status = "fault"`` and the reason.
+``status = RunStatus.FAULT`` and the reason.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any, Protocol
 
 import numpy as np
@@ -39,12 +39,15 @@ from rehabpm.rt.stats import CycleStatistics
 __all__ = [
     "Clock",
     "Executor",
+    "ExecutorKind",
+    "FaultKind",
     "LockstepExecutor",
     "OverrunPolicy",
     "Plant",
     "RealtimeExecutor",
     "RunError",
     "RunResult",
+    "RunStatus",
 ]
 
 
@@ -60,6 +63,33 @@ class Plant(Protocol):
 
 class RunError(RuntimeError):
     """The run could not start (a component refused to configure or start)."""
+
+
+class RunStatus(StrEnum):
+    """How a run ended."""
+
+    COMPLETED = "completed"
+    """It ran for the whole duration."""
+    FAULT = "fault"
+    """It stopped early on a fault (:class:`FaultKind` says which)."""
+    STOPPED = "stopped"
+    """It was asked to stop (:meth:`Executor.request_stop`)."""
+
+
+class FaultKind(StrEnum):
+    """What stopped a run with :attr:`RunStatus.FAULT`."""
+
+    COMPONENT = "component"
+    """A component's update raised (``RunResult.fault_component`` names it)."""
+    OVERRUNS = "overruns"
+    """Too many deadline overruns in a row (``OverrunPolicy.FAULT``)."""
+
+
+class ExecutorKind(StrEnum):
+    LOCKSTEP = "lockstep"
+    """Simulated clock: the plant advances one period, then one cycle runs."""
+    REALTIME = "realtime"
+    """Wall clock: absolute deadlines on a real-time thread."""
 
 
 class OverrunPolicy(Enum):
@@ -86,9 +116,9 @@ class Clock:
 
 @dataclass
 class RunResult:
-    status: str
-    """``completed``, ``fault`` or ``stopped`` (asked to stop)."""
+    status: RunStatus
     fault: str | None
+    """Why the run faulted, in words (for people; judge by ``fault_kind``)."""
     cycles: int
     simulated_s: float
     wall_s: float
@@ -97,6 +127,8 @@ class RunResult:
     component_states: dict[str, str]
     trace: dict[str, np.ndarray] = field(default_factory=dict)
     trace_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fault_kind: FaultKind | None = None
+    fault_component: str | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -106,7 +138,7 @@ class RunResult:
 class Executor:
     """Common part of both executors."""
 
-    kind = "base"
+    kind: ExecutorKind
 
     def __init__(
         self,
@@ -132,6 +164,8 @@ class Executor:
         self.statistics: CycleStatistics | None = None
         self._stop_requested = False
         self._fault: str | None = None
+        self._fault_kind: FaultKind | None = None
+        self._fault_component: str | None = None
 
     # -- lifecycle ---------------------------------------------------------- #
 
@@ -148,6 +182,8 @@ class Executor:
         self._trace_time = np.zeros(n_cycles)
         self._traced_rows = 0
         self._fault = None
+        self._fault_kind = None
+        self._fault_component = None
         self._stop_requested = False
         self.clock.now_s = 0.0
         self.clock.cycle = 0
@@ -205,6 +241,8 @@ class Executor:
                 component.update()
             except Exception as exc:  # the component is in Exception; fault handling
                 self._fault = f"{component.name}: {type(exc).__name__}: {exc}"
+                self._fault_kind = FaultKind.COMPONENT
+                self._fault_component = component.name
                 self._shutdown()
                 return False
             component_ns[i] = clock() - t0
@@ -218,17 +256,19 @@ class Executor:
             self._traced_rows = traced + 1
         return True
 
-    def _result(self, status: str, wall_s: float, extra: dict) -> RunResult:
+    def _result(self, status: RunStatus, wall_s: float, extra: dict) -> RunResult:
         stats = self.statistics
         n = self._traced_rows if self._trace_ports else 0
         return RunResult(
             status=status,
             fault=self._fault,
+            fault_kind=self._fault_kind,
+            fault_component=self._fault_component,
             cycles=stats.cycles,
             simulated_s=stats.cycles * self.period_s,
             wall_s=wall_s,
             statistics=stats.summary(),
-            executor={"kind": self.kind, "period_s": self.period_s, **extra},
+            executor={"kind": self.kind.value, "period_s": self.period_s, **extra},
             component_states={c.name: c.state.value for c in self.graph.order},
             trace={name: array[:n].copy() for name, array in self._trace.items()},
             trace_time_s=self._trace_time[:n].copy(),
@@ -238,7 +278,7 @@ class Executor:
 class LockstepExecutor(Executor):
     """Simulated clock: advance the plant one period, run one cycle; as fast as possible."""
 
-    kind = "lockstep"
+    kind = ExecutorKind.LOCKSTEP
 
     def run(
         self,
@@ -252,7 +292,7 @@ class LockstepExecutor(Executor):
         stats = self.statistics
         clock = time.perf_counter_ns
         wall_start = clock()
-        status = "completed"
+        status = RunStatus.COMPLETED
         for k in range(n):
             row = k
             t0 = clock()
@@ -267,16 +307,16 @@ class LockstepExecutor(Executor):
             self.clock.now_s = (k + 1) * self.period_s
             if not self._cycle(row):
                 stats.close_cycle(row, clock() - t0, overrun=False)
-                status = "fault"
+                status = RunStatus.FAULT
                 break
             stats.close_cycle(row, self._compute_ns, overrun=False)
             if self._stop_requested:
-                status = "stopped"
+                status = RunStatus.STOPPED
                 break
             if progress is not None and k % progress_every == 0:
                 progress(stats, self.clock.now_s)
         wall_s = (clock() - wall_start) / 1e9
-        if status != "fault":
+        if status is not RunStatus.FAULT:
             self._shutdown()
         if progress is not None:
             progress(stats, self.clock.now_s)
@@ -295,7 +335,7 @@ class LockstepExecutor(Executor):
 class RealtimeExecutor(Executor):
     """Wall clock: absolute deadlines on the monotonic clock, on a real-time thread."""
 
-    kind = "realtime"
+    kind = ExecutorKind.REALTIME
 
     def __init__(
         self,
@@ -396,7 +436,7 @@ class RealtimeExecutor(Executor):
             start = self.start_at_ns
         self.late_start_ns = max(start - (self.start_at_ns or start), 0)
         self.clock.monotonic_epoch_ns = start - period_ns
-        status = "completed"
+        status = RunStatus.COMPLETED
         k = 0
         deadline = start
         spin_ns = self.spin_ns
@@ -423,10 +463,10 @@ class RealtimeExecutor(Executor):
             overrun = now() > next_deadline
             stats.close_cycle(row, self._compute_ns if ok else perf() - t0, overrun)
             if not ok:
-                status = "fault"
+                status = RunStatus.FAULT
                 break
             if self._stop_requested:
-                status = "stopped"
+                status = RunStatus.STOPPED
                 break
             k += 1
             deadline = next_deadline
@@ -435,12 +475,13 @@ class RealtimeExecutor(Executor):
                     self.overrun_policy is OverrunPolicy.FAULT
                     and stats.consecutive_overruns >= self.fault_after
                 ):
+                    self._fault_kind = FaultKind.OVERRUNS
                     self._fault = (
                         f"{stats.consecutive_overruns} deadline overruns in a row "
                         f"(limit {self.fault_after})"
                     )
                     self._shutdown()
-                    status = "fault"
+                    status = RunStatus.FAULT
                     break
                 if self.overrun_policy is OverrunPolicy.SKIP:
                     late = now() - deadline
@@ -451,6 +492,6 @@ class RealtimeExecutor(Executor):
                         k += skip
                         deadline += skip * period_ns
         wall_s = (now() - start + period_ns) / 1e9
-        if status != "fault":
+        if status is not RunStatus.FAULT:
             self._shutdown()
         return status, wall_s
