@@ -60,7 +60,7 @@ def one_run(case: str, duration_s: float, load: bool) -> dict:
         for hog in hogs:
             hog.kill()
             hog.wait()
-    s = run.summary
+    s = run.summary.to_dict()
     recording = s.get("recording") or {}
     return {
         "case": case,

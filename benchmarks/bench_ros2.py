@@ -87,7 +87,7 @@ def one_run(case: str, duration_s: float) -> dict:
         if peer is not None:
             peer.communicate(timeout=120)
             peer_report = json.loads(out.read_text()) if out.is_file() else None
-    s = run.summary
+    s = run.summary.to_dict()
     result = {
         "case": case,
         "status": s["status"],

@@ -52,7 +52,7 @@ def load_other_core(cpu: int | None) -> subprocess.Popen | None:
 
 def realtime_case(label: str, seconds: float, activity: dict) -> dict:
     run = run_deployment(DEPLOYMENT, duration_s=seconds, realtime=True, activity=activity)
-    s = run.summary
+    s = run.summary.to_dict()
     return {
         "id": label,
         "status": s["status"],
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     other = next((c for c in allowed if c != loop_cpu), None)
     console = Console()
 
-    lock = run_deployment(DEPLOYMENT, duration_s=lockstep_s, realtime=False).summary
+    lock = run_deployment(DEPLOYMENT, duration_s=lockstep_s, realtime=False).summary.to_dict()
     cases: dict = {
         "cycle": {
             "compute_us": lock["cycle"]["compute_us"],

@@ -40,16 +40,16 @@ def main() -> None:
         }
         for movement in MOVEMENTS:
             s = run_paper_movement_quick(PAPER_PID, movement, pid=gains)
-            t = s["tracking"]
+            t = s.tracking
             table.add_row(
                 f"{kp:g}",
                 f"{kd:g}",
                 f"{ki:g}",
                 movement,
-                s["status"],
-                f"{np.max(np.abs(t['mean_error_m'])) * 1e3:.3f}",
-                f"{np.max(t['rms_error_m']) * 1e3:.3f}",
-                f"{np.max(t['max_abs_error_m']) * 1e3:.3f}",
+                s.status.value,
+                f"{np.max(np.abs(t.mean_error_m)) * 1e3:.3f}",
+                f"{np.max(t.rms_error_m) * 1e3:.3f}",
+                f"{np.max(t.max_abs_error_m) * 1e3:.3f}",
             )
     Console().print(table)
 

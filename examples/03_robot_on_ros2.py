@@ -32,7 +32,7 @@ run = run_deployment(deployment, duration_s=3.0, realtime=True, attachments=[bri
 
 received = [s for s in states.take(N=1000) if isinstance(s, JointState)]
 last = received[-1]
-published = run.summary["ros2"]["published"]["/joint_states"]
+published = run.summary.attachments["ros2"]["published"]["/joint_states"]
 print(f"{len(received)} /joint_states in 3 s (the bridge published {published})")
 print("joints:", " ".join(last.name))
 positions = dict(zip(last.name, last.position, strict=True))
@@ -43,4 +43,4 @@ for s in status.status:
 
 assert len(received) >= 0.9 * 50 * 3.0 - 10, len(received)
 assert len(last.name) == 22 and last.header.frame_id == "base"
-assert run.summary["ros2"]["error"] is None
+assert run.summary.attachments["ros2"]["error"] is None

@@ -69,7 +69,7 @@ def test_distributed_tracks_movement_1_like_one_process(movement_1):
     loop = json.loads((out / "loop" / "summary.json").read_text())
     distributed = np.array(loop["tracking"]["mean_error_m"])
     duration = loop["duration_s"]
-    single = run_deployment(SINGLE, duration_s=round(duration, 3)).summary
+    single = run_deployment(SINGLE, duration_s=round(duration, 3)).summary.to_dict()
     reference = np.array(single["tracking"]["mean_error_m"])
     # Mean errors (Table 3's measure) within 20 % of the single-process deployment.
     assert np.all(np.abs(distributed - reference) <= 0.2 * np.abs(reference)), (

@@ -129,8 +129,8 @@ def test_report_and_figures_are_written(experiment, tmp_path):
 
 def test_every_run_with_out_records(tmp_path):
     run = run_deployment(PAPER_PID, duration_s=1.5, out_dir=tmp_path)
-    assert run.summary["recording"]["rows_written"] == 1500
-    assert run.summary["recording"]["rows_dropped"] == 0
+    assert run.summary.recording["rows_written"] == 1500
+    assert run.summary.recording["rows_dropped"] == 0
     topics = {}
     for topic, _, _ in read_bag(tmp_path / "recording"):
         topics[topic] = topics.get(topic, 0) + 1

@@ -23,7 +23,7 @@ import pytest
 from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent, SafetyLog
 from rehabpm.recording.mcap import bag_topics, read_bag
 from rehabpm.recording.writer import EventMailbox
-from rehabpm.run import run_deployment
+from rehabpm.run import RunHooks, run_deployment
 from tests_paths import PAPER_PID
 
 SIDECAR = "rehabpm.recording.writer"
@@ -97,15 +97,17 @@ def estop_run(tmp_path_factory):
             twin.press_emergency_stop()
 
     before = _shm()
-    run = run_deployment(PAPER_PID, duration_s=1.5, realtime=True, out_dir=out, plant_hook=push)
+    run = run_deployment(
+        PAPER_PID, duration_s=1.5, realtime=True, out_dir=out, hooks=RunHooks(before_period=push)
+    )
     return run, out, before
 
 
 def test_a_realtime_run_records_every_cycle_from_a_sidecar(estop_run):
     run, out, _ = estop_run
-    recording = run.summary["recording"]
+    recording = run.summary.recording
     assert recording["process"] == "sidecar" and recording["error"] is None
-    cycles = run.summary["cycle"]["cycles"]
+    cycles = run.summary.cycle.cycles
     assert recording["rows_offered"] == cycles == recording["rows_written"] >= 1000
     assert recording["rows_dropped"] == 0 and recording["forward_failures"] == 0
     assert "the loop has CPU 1" in recording["sidecar_affinity"]
@@ -125,7 +127,7 @@ def test_the_sidecar_gets_the_safety_event_and_its_flight_recorder(estop_run):
     run, out, _ = estop_run
     events = json.loads((out / "safety_events.json").read_text())
     assert [e["code"] for e in events] == ["EMERGENCY_STOP"]
-    assert run.summary["recording"]["safety_events_written"] == 1
+    assert run.summary.recording["safety_events_written"] == 1
     recorded = [(s, m) for t, s, m in read_bag(out / "recording") if t == "/safety/events"]
     assert len(recorded) == 1
     stamp, message = recorded[0]
@@ -136,7 +138,7 @@ def test_the_sidecar_gets_the_safety_event_and_its_flight_recorder(estop_run):
 
 def test_nothing_is_left_behind(estop_run):
     run, _, before = estop_run
-    assert run.summary["twin_final"]["brakes_engaged"] == [True] * 4
+    assert run.summary.twin_final.brakes_engaged == (True,) * 4
     assert _sidecars() == []
     assert _shm() <= before
 
@@ -156,7 +158,7 @@ def test_a_recorder_that_dies_stops_the_run(tmp_path):
     threading.Thread(target=kill_it, daemon=True).start()
     run = run_deployment(PAPER_PID, duration_s=10.0, realtime=True, out_dir=tmp_path)
     assert killed, "the recorder's process was not found"
-    s = run.summary
+    s = run.summary.to_dict()
     assert s["status"] == "fault"
     assert "recording failed: the recorder process ended (exit code -9)" in s["fault"]
     assert s["duration_s"] < 9.0  # stopped early, within 256 cycles of the death

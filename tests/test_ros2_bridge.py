@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rehabpm.components.safety import SafetyMode
 from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
@@ -80,7 +81,7 @@ def test_a_separate_process_receives_joint_states_at_the_configured_rate(session
     rate = (stamps.size - 1) / span
     # Every state the bridge published over that span arrived: >= 95 % of 50 Hz.
     assert rate >= 0.95 * RATE_HZ, f"received {rate:.1f} Hz of {RATE_HZ}"
-    bridge = run.summary["ros2"]
+    bridge = run.summary.attachments["ros2"]
     assert bridge["error"] is None
     assert bridge["rows_dropped"] == 0
     # The peer listened for 6.5 s of the 7.5 s run: it got at most what was published.
@@ -149,7 +150,7 @@ def test_the_urdf_sent_is_the_robots(session):
 
 def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(session):
     run, peer, geometry, q_target = session
-    commands = run.summary["ros2"]["commands"]
+    commands = run.summary.attachments["ros2"]["commands"]
     assert commands["accepted"] == 2 and commands["refused"] == 2, commands
     assert commands["adopted"] == 2 and commands["late"] == 0
     refusals = peer["diagnostic_messages"]
@@ -166,8 +167,8 @@ def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(sessio
     assert abs(x - expected.pose[0]) < 1e-3 and abs(z - expected.pose[1]) < 1e-3
     assert np.allclose((qx, qy, qz, qw), pose_quaternion(*expected.pose[2:]), atol=5e-3)
     # Nothing unsafe was let through: the safety layer never stopped the robot.
-    assert run.summary["safety"]["events"] == []
-    assert run.summary["safety"]["final_mode"] == "RUN"
+    assert run.summary.safety.events == ()
+    assert run.summary.safety.final_mode is SafetyMode.RUN
 
 
 def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
@@ -179,7 +180,7 @@ def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
         _, err = peer.communicate(timeout=120)
     assert peer.returncode == 0, err.decode(errors="replace")[-3000:]
     result = json.loads(out.read_text())
-    commands = run.summary["ros2"]["commands"]
+    commands = run.summary.attachments["ros2"]["commands"]
     assert commands["accepted"] == 0 and commands["refused"] == 1
     assert commands["accepted_by_deployment"] is False
     assert any("internal" in m for m in result["diagnostic_messages"])

@@ -87,7 +87,7 @@ def test_two_lockstep_runs_are_identical(lockstep_run, tmp_path):
     a, b = load_recording(first_dir / "recording"), load_recording(tmp_path / "recording")
     for field in ("time_s", "q", "v", "q_ref", "u", "pose_ref", "pose_measured", "q_true"):
         assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), field
-    assert without_timings(first.summary) == without_timings(second.summary)
+    assert without_timings(first.summary.to_dict()) == without_timings(second.summary.to_dict())
     assert first.result.trace.keys() == second.result.trace.keys()
     for name, values in first.result.trace.items():
         assert values.tobytes() == second.result.trace[name].tobytes(), name

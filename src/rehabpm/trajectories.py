@@ -15,6 +15,14 @@ from typing import Protocol
 
 import numpy as np
 
+from rehabpm.kinematics import (
+    Status,
+    forward,
+    inverse,
+    limit_violation_message,
+    singularity_indices,
+)
+
 __all__ = [
     "CommandLimits",
     "Hold",
@@ -342,8 +350,6 @@ def check_trajectory(
     Raises:
         TrajectoryError: naming the first offending time, pose and reason.
     """
-    from rehabpm.kinematics import Status, inverse, singularity_indices
-
     n = max(math.floor(duration_s / sample_period_s), 1)
     times = np.append(np.arange(n) * sample_period_s, duration_s)
     poses = np.array([trajectory.pose(float(t)) for t in times])
@@ -354,8 +360,6 @@ def check_trajectory(
     bad = np.flatnonzero(result.status != Status.OK)
     if bad.size:
         k = int(bad[0])
-        from rehabpm.kinematics._core import limit_violation_message
-
         reason = limit_violation_message(geometry, poses[k], result.q[k])
         raise TrajectoryError(
             f"trajectory leaves the limits at t = {times[k]:.3f} s, pose "
@@ -542,8 +546,6 @@ def plan_pose_command(
         TrajectoryError: the target or the way there leaves the limits, comes too
             close to a singularity or needs more than ``limits.max_duration_s``.
     """
-    from rehabpm.kinematics import Status, inverse
-
     target = np.array(_vector(target, "pose command"))
     p0, v0, a0 = _state_of(current, start_s, period_s)
     ends = inverse(geometry, np.stack([p0, target]))
@@ -590,8 +592,6 @@ def plan_joint_trajectory(
             waypoint out of the strokes, or a sample leaving the limits.
     """
     from scipy.interpolate import CubicSpline
-
-    from rehabpm.kinematics import Status, forward, inverse
 
     times = np.asarray(times_s, dtype=float)
     q_points = np.asarray(q_points, dtype=float)

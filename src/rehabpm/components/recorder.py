@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from rehabpm.components._common import joints_port, pose_port
-from rehabpm.rt import Component
+from rehabpm.rt import Component, ConnectionSpec, DeploymentError
 
 SIGNALS = ("q", "v", "q_ref", "u", "pose_ref")
 TRUTH = ("q_true", "q_dot_true", "current_true")
@@ -35,8 +35,6 @@ def wiring(deployment, sink: str, why: str = "[recording]"):
     Raises:
         DeploymentError: ``[recording]`` does not map each of :data:`SIGNALS` to an output.
     """
-    from rehabpm.rt import ConnectionSpec, DeploymentError
-
     spec = deployment.extra.get("recording")
     if not isinstance(spec, dict) or set(spec) != set(SIGNALS):
         raise DeploymentError(

@@ -41,6 +41,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from rehabpm.components._common import joints_port, pose_port
+from rehabpm.hardware.cards import CardError
 from rehabpm.rt import Component, Freshness, PortSpec
 from rehabpm.schema import NonNegative, Positive, Positive4
 
@@ -280,8 +281,6 @@ class SafetyMonitor(Component):
     # -- configure: the start-up self-test ----------------------------------- #
 
     def configure_hook(self) -> bool:
-        from rehabpm.hardware.cards import CardError
-
         robot = self.resources["robot"]
         p = self.properties
         g = robot.geometry

@@ -25,13 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm import analysis
-from rehabpm.run import (
-    REPO,
-    load_deployment,
-    movement_properties,
-    robot_of,
-    run_deployment,
-)
+from rehabpm.paths import PAPER_DEPLOYMENT
+from rehabpm.recording.mcap import read_bag
+from rehabpm.reports.experiment import write_figures, write_report
+from rehabpm.run import load_deployment, movement_properties, robot_of, run_deployment
+from rehabpm.summary import RunSummary
 from rehabpm.trajectories import PaperMovement1, PaperMovement2, paper_movement_1, paper_movement_2
 
 __all__ = [
@@ -43,7 +41,7 @@ __all__ = [
     "run_paper_movement_quick",
 ]
 
-PAPER_PID = REPO / "deployments" / "paper_pid.toml"
+PAPER_PID = PAPER_DEPLOYMENT  # the name this module's users know
 
 MOVEMENTS: dict[str, tuple[str, Callable, dict]] = {
     # name: (trajectory kind, checked constructor, parameters; defaults in trajectories.py)
@@ -73,8 +71,6 @@ def _stamps_equal(a: np.ndarray, b: np.ndarray, what: str) -> None:
 
 def load_recording(directory: str | Path) -> Recording:
     """Read a recording written by ``rehabpm run --out`` (a rosbag2 MCAP directory)."""
-    from rehabpm.recording.mcap import read_bag
-
     directory = Path(directory)
     series: dict[str, list] = {}
     for topic, stamp_ns, msg in read_bag(directory):
@@ -172,7 +168,9 @@ def metrics_from_recording(
     return metrics
 
 
-def run_paper_movement_quick(deployment, movement: str, *, pid: dict | None = None) -> dict:
+def run_paper_movement_quick(
+    deployment: str | Path, movement: str, *, pid: dict | None = None
+) -> RunSummary:
     """One movement in lockstep without recording (for sweeps); returns the run summary."""
     kind, make, parameters = MOVEMENTS[movement]
     loaded = load_deployment(deployment)
@@ -207,8 +205,6 @@ def run_paper_experiment(
     ``parameters`` overrides trajectory parameters per movement, e.g.
     ``{"movement_1": {"cycles": 1}}`` (defaults: :mod:`rehabpm.trajectories`).
     """
-    from rehabpm.reports.experiment import write_figures, write_report
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     loaded = load_deployment(deployment)
@@ -252,9 +248,9 @@ def run_paper_experiment(
             "period_s": period,
             "seed": seed,
             "run": {
-                k: run.summary[k]
-                for k in ("status", "fault", "realtime_factor", "recording")
-                if k in run.summary
+                k: v
+                for k, v in run.summary.to_dict().items()
+                if k in ("status", "fault", "realtime_factor", "recording")
             },
         }
         (folder / "experiment.json").write_text(json.dumps(experiment, indent=2) + "\n")
@@ -268,7 +264,7 @@ def run_paper_experiment(
             deployment=experiment["deployment"],
             gains=experiment["gains"],
             velocity_filter=experiment["velocity_filter"],
-            status=run.summary["status"],
+            status=run.summary.status.value,
         )
         (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         write_figures(load_recording(folder / "recording"), folder, title=name.replace("_", " "))

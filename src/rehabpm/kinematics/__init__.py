@@ -13,6 +13,7 @@ from rehabpm.kinematics._core import (
     KinematicsError,
     Status,
     UnreachableError,
+    limit_violation_message,
     transform_f_m,
 )
 from rehabpm.kinematics.forward import ForwardResult, forward, forward_full
@@ -53,6 +54,7 @@ __all__ = [
     "jacobian",
     "joint_velocity",
     "limb_frames",
+    "limit_violation_message",
     "matrix_from_quaternion",
     "pitch_yaw_from_quaternion",
     "pose_velocity",
