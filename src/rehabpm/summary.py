@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rehabpm.components.safety import FaultCode, Reaction, SafetyMode
+from rehabpm.components.safety import FaultCode, Reaction, SafetyMode, event_header
 from rehabpm.rt import ExecutorKind, FaultKind, RunStatus
 
 __all__ = [
@@ -225,15 +225,10 @@ class SafetyEventRecord:
         )
 
     def to_dict(self) -> dict:
-        return {
-            "monotonic_ns": self.monotonic_ns,
-            "time_s": self.time_s,
-            "code": self.code.name,
-            "reaction": self.reaction.name,
-            "stop_category": self.reaction.category,
-            "message": self.message,
-            "flight_recorder_rows": self.flight_recorder_rows,
-        }
+        return event_header(
+            self.monotonic_ns, self.time_s, self.code, self.reaction, self.message,
+            self.flight_recorder_rows,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)

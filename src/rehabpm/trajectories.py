@@ -326,24 +326,35 @@ class TrajectoryCheck:
     """Smallest distance of any joint to its stroke limits, m."""
 
 
+@dataclass(frozen=True)
+class CommandLimits:
+    """What a trajectory must respect: every trajectory before motion (:func:`check_trajectory`)
+    and every reference from outside (``check_period_s`` is the sampling of the latter)."""
+
+    max_joint_speed_m_s: float = 0.1
+    max_joint_acceleration_m_s2: float = 1.0
+    min_det_ratio: float = 0.5
+    max_condition: float = 300.0
+    min_duration_s: float = 0.5
+    max_duration_s: float = 120.0
+    check_period_s: float = 0.01
+
+
 def check_trajectory(
     trajectory: Trajectory,
     geometry,
     *,
     duration_s: float,
     sample_period_s: float = 0.01,
-    min_det_ratio: float = 0.5,
-    max_condition: float = 300.0,
-    max_joint_speed_m_s: float = 0.1,
-    max_joint_acceleration_m_s2: float = 1.0,
+    limits: CommandLimits = CommandLimits(),
 ) -> TrajectoryCheck:
     """Refuse a trajectory that leaves the limits or comes close to a singularity.
 
     Samples ``trajectory.pose`` every ``sample_period_s`` over ``[0, duration_s]``
     (and at the end). Every sample must be reachable (strokes and joint cones,
     through the IK), keep the sign of ``det J`` of the home pose (so it stays in
-    the home working mode), keep ``|det J| >= min_det_ratio |det J(home)|`` and
-    keep the condition number of ``J`` at most ``max_condition`` (the paper's
+    the home working mode), keep ``|det J| >= limits.min_det_ratio |det J(home)|`` and
+    keep the condition number of ``J`` at most ``limits.max_condition`` (the paper's
     geometry has about 105 at home), and keep every joint's speed and
     acceleration (finite differences of the samples) within the limits.
 
@@ -369,17 +380,20 @@ def check_trajectory(
     det, cond = singularity_indices(geometry, poses)
     ratio = det / det_home
     for k in range(len(times)):
-        if ratio[k] < min_det_ratio or cond[k] > max_condition:
+        if ratio[k] < limits.min_det_ratio or cond[k] > limits.max_condition:
             raise TrajectoryError(
                 f"trajectory comes too close to a singularity at t = {times[k]:.3f} s, pose "
                 f"{np.round(poses[k], 5).tolist()}: det J / det J(home) = {ratio[k]:.3f} "
-                f"(limit {min_det_ratio}), cond J = {cond[k]:.1f} (limit {max_condition})"
+                f"(limit {limits.min_det_ratio}), cond J = {cond[k]:.1f} "
+                f"(limit {limits.max_condition})"
             )
     dt = np.diff(times)
     speed = np.diff(result.q, axis=0) / dt[:, None]
     accel = np.diff(speed, axis=0) / dt[1:, None]
-    for name, values, limit in (("speed", speed, max_joint_speed_m_s),
-                                ("acceleration", accel, max_joint_acceleration_m_s2)):  # fmt: skip
+    for name, values, limit in (
+        ("speed", speed, limits.max_joint_speed_m_s),
+        ("acceleration", accel, limits.max_joint_acceleration_m_s2),
+    ):
         bad = np.flatnonzero(np.max(np.abs(values), axis=1) > limit)
         if bad.size:
             k = int(bad[0])
@@ -503,19 +517,6 @@ def _state_of(trajectory, t_s: float, h: float) -> tuple[np.ndarray, np.ndarray,
     return p0, (p0 - p1) / h, (p0 - 2 * p1 + p2) / (h * h)
 
 
-@dataclass(frozen=True)
-class CommandLimits:
-    """What a reference from outside must respect (the same as :func:`check_trajectory`'s)."""
-
-    max_joint_speed_m_s: float = 0.1
-    max_joint_acceleration_m_s2: float = 1.0
-    min_det_ratio: float = 0.5
-    max_condition: float = 300.0
-    min_duration_s: float = 0.5
-    max_duration_s: float = 120.0
-    check_period_s: float = 0.01
-
-
 def _checked(table: SampledTrajectory, geometry, limits: CommandLimits) -> SampledTrajectory:
     class _FromStart:
         def pose(self, t: float) -> np.ndarray:
@@ -523,9 +524,7 @@ def _checked(table: SampledTrajectory, geometry, limits: CommandLimits) -> Sampl
 
     check_trajectory(
         _FromStart(), geometry, duration_s=table.end_s - table.start_s,
-        sample_period_s=limits.check_period_s, min_det_ratio=limits.min_det_ratio,
-        max_condition=limits.max_condition, max_joint_speed_m_s=limits.max_joint_speed_m_s,
-        max_joint_acceleration_m_s2=limits.max_joint_acceleration_m_s2,
+        sample_period_s=limits.check_period_s, limits=limits,
     )  # fmt: skip
     return table
 

@@ -149,6 +149,26 @@ class Homing:
         self.method = f"lost: {reason}"
 
 
+def event_header(
+    monotonic_ns: int | None,
+    time_s: float,
+    code: FaultCode,
+    reaction: Reaction,
+    message: str,
+    flight_recorder_rows: int,
+) -> dict:
+    """An event's fields as ``summary.json`` and ``safety_events.json`` write them."""
+    return {
+        "monotonic_ns": monotonic_ns,
+        "time_s": time_s,
+        "code": code.name,
+        "reaction": reaction.name,
+        "stop_category": reaction.category,
+        "message": message,
+        "flight_recorder_rows": flight_recorder_rows,
+    }
+
+
 @dataclass
 class SafetyEvent:
     monotonic_ns: int
@@ -160,15 +180,10 @@ class SafetyEvent:
     """The last second of loop data before the event: rows of ``FLIGHT_COLUMNS``."""
 
     def to_dict(self, *, with_data: bool = False) -> dict:
-        out = {
-            "monotonic_ns": self.monotonic_ns,
-            "time_s": self.time_s,
-            "code": self.code.name,
-            "reaction": self.reaction.name,
-            "stop_category": self.reaction.category,
-            "message": self.message,
-            "flight_recorder_rows": int(self.flight_recorder.shape[0]),
-        }
+        out = event_header(
+            self.monotonic_ns, self.time_s, self.code, self.reaction, self.message,
+            int(self.flight_recorder.shape[0]),
+        )  # fmt: skip
         if with_data:
             out["flight_recorder_columns"] = list(FLIGHT_COLUMNS)
             out["flight_recorder"] = self.flight_recorder.tolist()
