@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from rehabpm.description.mjcf import CROSS_MASS_KG
-from rehabpm.kinematics import inverse, inverse_full, limb_frames, transform_f_m
+from rehabpm.kinematics import inverse, inverse_full, jacobian, limb_frames, transform_f_m
 from rehabpm.robot import Robot
 
 GRAVITY_M_S2 = 9.81
@@ -44,8 +44,6 @@ def potential_energy_j(robot: Robot, pose: np.ndarray) -> float:
 
 def predicted_static_forces_n(robot: Robot, pose: np.ndarray, step: float = 1e-6) -> np.ndarray:
     """Actuator forces holding ``pose`` against gravity: ``f = J^-T dU/dp`` (virtual work)."""
-    from rehabpm.kinematics import jacobian
-
     pose = np.asarray(pose, dtype=float)
     grad = np.array(
         [

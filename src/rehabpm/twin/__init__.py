@@ -12,6 +12,24 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from rehabpm.description.mjcf import ModelOptions, build_mjcf
+from rehabpm.twin.cards import (
+    SimulatedCurrentSense,
+    SimulatedDac,
+    SimulatedDigitalIO,
+    SimulatedEncoder,
+)
+from rehabpm.twin.faults import TwinFaults
 from rehabpm.twin.twin import Twin, TwinOptions, TwinState
 
-__all__ = ["ModelOptions", "Twin", "TwinOptions", "TwinState", "build_mjcf"]
+__all__ = [
+    "ModelOptions",
+    "SimulatedCurrentSense",
+    "SimulatedDac",
+    "SimulatedDigitalIO",
+    "SimulatedEncoder",
+    "Twin",
+    "TwinFaults",
+    "TwinOptions",
+    "TwinState",
+    "build_mjcf",
+]
