@@ -2,7 +2,7 @@
 
 The real robot has a PCI-1784-like quadrature counter card, a PCI-1720-like
 analog output card and digital I/O. The controller only ever talks to these
-protocols; the twin's simulated cards (:mod:`rehabpm.twin.twin`) and, later,
+protocols; the twin's simulated cards (:mod:`rehabpm.twin.cards`) and, later,
 drivers for the real cards implement them. The arithmetic that both must get
 exactly right (counts, wrap-around, DAC codes) lives here once.
 """
