@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import rehabpm.launch
 from rehabpm.cli import app
+from rehabpm.cli.run import print_run_summary
 from rehabpm.geometry import Geometry, robot_file
 from rehabpm.kinematics import inverse
+from rehabpm.launch import is_distributed, network_options, plan_run
+from rehabpm.paths import PAPER_DEPLOYMENT, deployment_file
+from rehabpm.ros2.dds import NetworkError, NetworkOptions
+from rehabpm.summary import RunSummary
 
 HOME = np.array([0.0, 0.635, 0.0, 0.0])
 Q_HOME_MECHANISM = np.array([0.6658, 0.6676, 0.6676, 0.635])  # MECHANISM.md, 4 decimals
@@ -282,8 +290,128 @@ def test_demo_writes_the_workspace_figure(tmp_path: Path) -> None:
     assert "converged: True" in result.stdout  # FK of it
 
 
-@pytest.mark.parametrize("command", [[], ["ik"], ["fk"], ["workspace"], ["demo"]])
+COMMANDS = [
+    ["ik"], ["fk"], ["workspace"], ["demo"], ["urdf"], ["render"], ["run"], ["node"],
+    ["inspect"], ["report"], ["recover"], ["faults"], ["twin"], ["twin", "export"],
+    ["experiment"], ["experiment", "paper"],
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("command", [[], *COMMANDS])
 def test_help(command: list[str]) -> None:
     result = run(*command, "--help")
     assert result.exit_code == 0, result.output
     assert "Usage" in result.stdout
+
+
+def test_help_lists_the_commands_in_order() -> None:
+    text = run("--help").stdout
+    names = [c[0] for c in COMMANDS if len(c) == 1 and c[0] not in ("twin", "experiment")]
+    places = [text.index(f"│ {name} ") for name in [*names, "twin", "experiment"]]
+    assert places == sorted(places)
+
+
+def test_the_package_loads_no_heavy_library_and_runs_as_a_module() -> None:
+    # The commands that need MuJoCo, matplotlib, mcap or cyclonedds import them when they run;
+    # `python -m rehabpm.cli` is how a distributed run starts its `rehabpm node` processes.
+    code = (
+        "import sys, rehabpm.cli; "
+        "print([m for m in ('mujoco', 'matplotlib', 'mcap', 'cyclonedds') if m in sys.modules])"
+    )
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert loaded.returncode == 0, loaded.stderr
+    assert loaded.stdout.strip() == "[]"
+    module = subprocess.run(
+        [sys.executable, "-m", "rehabpm.cli", "ik", "0", "0.635", "0", "0", "--json"],
+        capture_output=True,
+        text=True,
+    )
+    assert module.returncode == 0, module.stderr
+    assert json.loads(module.stdout)["robot"] == "paper"
+
+
+# --------------------------------------------------------------------------- #
+# run: the summary, the wiring (rehabpm.launch), distributed groups
+# --------------------------------------------------------------------------- #
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """A short lockstep run of the paper's deployment through the CLI: its output and folder."""
+    out = tmp_path_factory.mktemp("run")
+    result = run("run", PAPER_DEPLOYMENT, "--duration", "0.2", "--lockstep", "--out", out)
+    assert result.exit_code == 0, result.output
+    return result, out
+
+
+def test_run_prints_the_summary_it_wrote(lockstep_run, capsys) -> None:
+    result, out = lockstep_run
+    assert result.stdout.startswith(
+        "deployment 'paper_pid': completed, lockstep executor at 1000 Hz"
+    )
+    for fragment in ("tracking error", "q42", "cycle statistics", "compute", "overruns"):
+        assert fragment in result.stdout
+    assert f"wrote {out / 'summary.json'}" in result.stdout.replace("\n", "")
+    # The summary read back from summary.json prints the same.
+    summary = RunSummary.from_dict(json.loads((out / "summary.json").read_text()))
+    print_run_summary(summary, out)
+    assert capsys.readouterr().out == result.stdout
+
+
+def test_plan_run_wires_the_ros2_bridge_only_when_asked() -> None:
+    plain = plan_run(PAPER_DEPLOYMENT)
+    assert plain.attachments == () and plain.realtime is None
+    assert plan_run(PAPER_DEPLOYMENT, realtime=False).realtime is False
+    with pytest.raises(ValueError, match="cannot be --lockstep"):
+        plan_run(PAPER_DEPLOYMENT, ros2=True, realtime=False)
+    with pytest.raises(NetworkError, match="domain_id 999"):
+        plan_run(PAPER_DEPLOYMENT, ros2=True, network=network_options(domain_id=999))
+    plan = plan_run(deployment_file("paper_pid_ros2"), ros2=True, ros2_rate_hz=20.0)
+    try:
+        assert plan.realtime is True
+        assert [a.name for a in plan.attachments] == ["ros2"]
+        assert plan.attachments[0].options.rate_hz == 20.0
+        assert plan.attachments[0].options.network == NetworkOptions()
+    finally:
+        for attachment in plan.attachments:
+            attachment.close()  # it never started: let go of its shared memory
+
+
+def test_network_options() -> None:
+    assert network_options() == NetworkOptions()
+    assert network_options(peers=[]).peers == NetworkOptions().peers
+    options = network_options(domain_id=3, interface="eth0", peers=["10.0.0.2"], multicast=True)
+    assert (options.domain_id, options.interface, options.peers) == (3, "eth0", ("10.0.0.2",))
+    assert options.multicast and not options.loopback_only
+
+
+def test_is_distributed(tmp_path: Path) -> None:
+    assert is_distributed(deployment_file("paper_pid_distributed"))
+    assert not is_distributed(PAPER_DEPLOYMENT)
+    assert not is_distributed(tmp_path / "nowhere.toml")  # the loader says what is wrong
+
+
+def test_a_distributed_run_prints_each_group_and_fails_on_a_missing_summary(
+    lockstep_run, tmp_path: Path, monkeypatch
+) -> None:
+    _, out = lockstep_run
+    written = json.loads((out / "summary.json").read_text())
+
+    def launch(path, *, duration_s, out_dir):  # the groups' processes, as they ended
+        assert (duration_s, out_dir) == (1.0, tmp_path)
+        return {
+            "exit_codes": {"loop": 0, "reference": -9},
+            "summaries": {"loop": written, "reference": None},
+            "logs": {"loop": "", "reference": "killed\n"},
+        }
+
+    monkeypatch.setattr(rehabpm.launch, "launch", launch)
+    result = run(
+        "run", deployment_file("paper_pid_distributed"), "--duration", 1, "--out", tmp_path
+    )
+    assert result.exit_code == 1, result.output
+    assert f"logs in {tmp_path}" in result.stderr.replace("\n", "")
+    assert "group loop (exit code 0)" in result.stdout
+    assert "deployment 'paper_pid': completed" in result.stdout
+    assert "error: group 'reference' ended with code -9 and no summary; log:" in result.stderr
+    assert "killed" in result.stderr
