@@ -18,7 +18,9 @@ from __future__ import annotations
 import os
 import re
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 from xml.sax.saxutils import escape
 
 __all__ = [
@@ -82,13 +84,35 @@ class NetworkOptions:
         return self.interface == "lo" and not self.multicast
 
     def describe(self) -> dict:
+        """:meth:`to_dict` and whether the options keep to loopback (for reports)."""
+        return {**self.to_dict(), "loopback_only": self.loopback_only}
+
+    def to_dict(self) -> dict:
+        """The options as JSON data, the domain resolved (what a sidecar's config
+        carries); :meth:`from_dict` reads them back."""
         return {
             "domain_id": self.resolved_domain(),
             "interface": self.interface,
             "multicast": self.multicast,
             "peers": list(self.peers),
-            "loopback_only": self.loopback_only,
         }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> NetworkOptions:
+        """Options from data: :meth:`to_dict`'s (or :meth:`describe`'s, whose
+        ``loopback_only`` follows from the rest), or a command line's flags. A value
+        that is absent or ``None`` takes the default (``domain_id``: ``ROS_DOMAIN_ID``
+        or 0; ``peers``: this host; an empty list is no peer)."""
+        unknown = sorted(set(data) - {*_FIELDS, "loopback_only"})
+        if unknown:
+            raise NetworkError(f"network options: unknown keys {unknown}")
+        given = {key: data[key] for key in _FIELDS if data.get(key) is not None}
+        if "peers" in given:
+            given["peers"] = tuple(given["peers"])
+        return cls(**given)
+
+
+_FIELDS = ("domain_id", "interface", "multicast", "peers")
 
 
 def cyclone_config_xml(options: NetworkOptions) -> str:

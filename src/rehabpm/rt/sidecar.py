@@ -1,11 +1,17 @@
 """Sidecar processes: the bridges' work, kept out of the loop's process.
 
-A bridge (ROS 2, the transport of a distributed group) runs as ``python -m
-<module> CONFIG.json``, a child of the run that meets the loop in shared
-memory (:mod:`rehabpm.rt.shm`). :class:`Sidecar` starts, watches and stops
-one from the run's side; :func:`sidecar_main` is the child's entry point: it
-dies with the run (:class:`~rehabpm.rt.shm.ParentWatch`) and stays off the
-loop's CPU (:func:`~rehabpm.rt.shm.keep_off_cpu`).
+A bridge (the ROS 2 bridge, the transport of a distributed group, the
+recorder's writer) runs as ``python -m <module> CONFIG.json``, a child of the
+run that meets the loop in shared memory (:mod:`rehabpm.rt.shm`). Both sides
+are here:
+
+- :class:`Sidecar`, the run's side: starts, watches and stops the child;
+- :class:`SidecarProcess`, the child's side: the lifecycle every sidecar
+  shares (attach the shared memory, serve until the run says it is over,
+  write a report, let go); each bridge subclasses it;
+- :func:`sidecar_main`, the child's entry point: it dies with the run
+  (:class:`~rehabpm.rt.shm.ParentWatch`), stays off the loop's CPU
+  (:func:`~rehabpm.rt.shm.keep_off_cpu`) and runs its :class:`SidecarProcess`.
 """
 
 from __future__ import annotations
@@ -18,8 +24,11 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-__all__ = ["Sidecar", "SidecarError", "sidecar_main"]
+from rehabpm.rt.shm import ParentWatch, keep_off_cpu
+
+__all__ = ["Sidecar", "SidecarError", "SidecarProcess", "sidecar_main"]
 
 
 class SidecarError(RuntimeError):
@@ -87,6 +96,17 @@ class Sidecar:
         path = self.report_path
         return json.loads(path.read_text()) if path.is_file() else None
 
+    def collect_report(self, timeout_s: float) -> dict:
+        """:meth:`finish`, then the child's report (at :attr:`report_path`); its
+        ``error`` says so if the child was killed or wrote no report."""
+        killed = self.finish(timeout_s)
+        report = self.read_report()
+        if report is None:
+            report = {"error": killed or f"{self.what} ended without a report: "
+                                         f"{self.stderr_tail()}"}  # fmt: skip
+        report["error"] = report.get("error") or killed
+        return report
+
     def kill(self) -> None:
         if self.process is not None and self.process.poll() is None:
             self.process.kill()
@@ -100,14 +120,76 @@ class Sidecar:
             shutil.rmtree(self.workdir, ignore_errors=True)
 
 
-def sidecar_main(argv: list[str], factory: Callable[[dict], object]) -> None:
-    """The child's side: read the config, die with the run, stay off the loop's CPU, run."""
-    from rehabpm.rt.shm import ParentWatch, keep_off_cpu
+class SidecarProcess:
+    """The child's side of a sidecar; a bridge subclasses it.
 
+    :meth:`run` is the lifecycle: :meth:`serve` until the run says it is over
+    (or is gone), then the report: :meth:`report`, with the error that ended
+    :meth:`serve` if one did and the CPUs the process ran on, handed to
+    :meth:`write_report`; last, the shared memory taken with :meth:`attach` is
+    let go. A sidecar whose run is gone (killed) writes no report: nobody is
+    there to read it.
+    """
+
+    def __init__(self, config: dict) -> None:
+        self.config = config
+        """The run's configuration of this sidecar (``CONFIG.json``)."""
+        self.parent: ParentWatch | None = None
+        """Whether the run is still there (set by :func:`sidecar_main`)."""
+        self.affinity: str | None = None
+        """The CPUs this process runs on, as :func:`~rehabpm.rt.shm.keep_off_cpu` says."""
+        self._attached: list = []
+
+    def attach(self, kind: Any, spec: dict) -> Any:
+        """``kind.attach(spec)`` (shared memory the run created: a
+        :class:`~rehabpm.rt.shm.SharedRing`, a :class:`~rehabpm.rt.shm.SharedBlock`,
+        ...), closed after the report."""
+        shared = kind.attach(spec)
+        self._attached.append(shared)
+        return shared
+
+    def parent_alive(self) -> bool:
+        """The run is still there (always, outside :func:`sidecar_main`)."""
+        return self.parent is None or self.parent.alive()
+
+    def serve(self) -> None:
+        """The sidecar's work, until the run says it is over or is gone."""
+        raise NotImplementedError
+
+    def report(self) -> dict:
+        """What the run gets back (JSON); an ``error`` of its own is kept."""
+        return {}
+
+    def write_report(self, report: dict) -> None:
+        """Hand the report to the run: by default the file ``config["report"]``."""
+        Path(self.config["report"]).write_text(json.dumps(report))
+
+    def run(self) -> None:
+        error = None
+        try:
+            self.serve()
+        except BaseException as exc:  # reported to the run
+            error = f"{type(exc).__name__}: {exc}"
+        try:
+            if self.parent_alive():
+                report = {"error": None, **self.report(), "sidecar_affinity": self.affinity}
+                report["error"] = error or report["error"]
+                self.write_report(report)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Let go of the shared memory (the run unlinks it)."""
+        while self._attached:
+            self._attached.pop().close()
+
+
+def sidecar_main(argv: list[str], cls: type[SidecarProcess]) -> None:
+    """The child's side: read the config, die with the run, stay off the loop's CPU, run."""
     watch = ParentWatch()
     config = json.loads(Path(argv[0]).read_text())
     affinity = keep_off_cpu(config.get("loop_cpu"))
-    sidecar = factory(config)
+    sidecar = cls(config)
     sidecar.parent = watch
     sidecar.affinity = affinity
     sidecar.run()
