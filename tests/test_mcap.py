@@ -1,4 +1,5 @@
-"""rosbag2 (MCAP) recording, :mod:`rehabpm.recording.mcap`: read back with rosbags and mcap."""
+"""rosbag2 (MCAP) recording, :mod:`rehabpm.recording.bag` and its recovery: read back with
+rosbags and mcap."""
 
 from __future__ import annotations
 
@@ -19,16 +20,11 @@ from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML  # rosbags' own YAML library: an independent reader of our YAML
 
 from rehabpm.kinematics import quaternion_from_matrix as quaternion_from_rotation
-from rehabpm.recording.mcap import (
-    Ros2BagWriter,
-    _yaml_dump,
-    bag_topics,
-    joint_state,
-    pose_stamped,
-    read_bag,
-    recover,
-    typestore,
-)
+from rehabpm.recording.bag import Ros2BagWriter
+from rehabpm.recording.messages import joint_state, pose_stamped, typestore
+from rehabpm.recording.reader import bag_topics, read_bag
+from rehabpm.recording.recovery import recover
+from rehabpm.recording.segments import yaml_dump
 
 REPO = Path(__file__).resolve().parents[1]
 NAMES = ("q13", "q23", "q33", "q42")
@@ -268,7 +264,8 @@ _KILLED_WRITER = textwrap.dedent(
     """
     import math, sys, time
     from pathlib import Path
-    from rehabpm.recording.mcap import Ros2BagWriter, joint_state, pose_stamped
+    from rehabpm.recording.bag import Ros2BagWriter
+    from rehabpm.recording.messages import joint_state, pose_stamped
 
     names = ("q13", "q23", "q33", "q42")
     topics = {"/joint_states": "sensor_msgs/msg/JointState",
@@ -459,4 +456,4 @@ def test_yaml_strings_read_back_by_a_yaml_library():
         "empty": {"list": [], "map": {}},
         "nested": [{"a": [{"b": 1}, 2]}, [3, [4]]],
     }
-    assert YAML(typ="safe").load(_yaml_dump(value)) == value
+    assert YAML(typ="safe").load(yaml_dump(value)) == value

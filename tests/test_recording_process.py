@@ -21,12 +21,13 @@ import numpy as np
 import pytest
 
 from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent, SafetyLog
-from rehabpm.recording.mcap import bag_topics, read_bag
+from rehabpm.recording.reader import bag_topics, read_bag
 from rehabpm.recording.writer import EventMailbox
+from rehabpm.rt import DeploymentError
 from rehabpm.run import RunHooks, run_deployment
 from tests_paths import PAPER_PID
 
-SIDECAR = "rehabpm.recording.writer"
+SIDECAR = "rehabpm.recording.sidecar"
 
 
 def _sidecars() -> list[int]:
@@ -181,8 +182,6 @@ def test_a_recorder_that_cannot_write_refuses_the_run(tmp_path):
 
 
 def test_a_deployment_without_recording_wiring_is_refused_with_nothing_left(tmp_path):
-    from rehabpm.rt import DeploymentError
-
     text = PAPER_PID.read_text()
     start = text.index("[recording]")
     end = text.index("\n[", start + 1)

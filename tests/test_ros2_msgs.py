@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rehabpm.recording.mcap import typestore
+from rehabpm.recording.messages import typestore
 from rehabpm.ros2 import msgs as m
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)

@@ -2,12 +2,14 @@
 
 The :class:`~rehabpm.components.recorder.Recorder` component offers one row
 per cycle to a bounded ring; :class:`RecordingWriter` drains it every
-``poll_s`` and writes ROS 2 messages (:mod:`rehabpm.recording.mcap`), stamped
-with the executor's clock. In a lockstep run it is a thread of the run's
-process (the ring a :class:`~rehabpm.rt.handoff.SnapshotRing`); in a
-real-time run it is a process of its own (:class:`RecorderProcess`, the ring
-a shared-memory :class:`~rehabpm.rt.shm.SharedRing`, the safety events
-through an :class:`EventMailbox`), see the section at the end.
+``poll_s`` and writes ROS 2 messages into a bag
+(:class:`~rehabpm.recording.bag.Ros2BagWriter`), stamped with the executor's
+clock. In a lockstep run it is a thread of the run's process (the ring a
+:class:`~rehabpm.rt.handoff.SnapshotRing`); in a real-time run it is a
+process of its own (:class:`RecorderProcess` here, the ring a shared-memory
+:class:`~rehabpm.rt.shm.SharedRing`, the safety events through an
+:class:`EventMailbox`; the process is :mod:`rehabpm.recording.sidecar`), see
+the section at the end.
 
 | topic | type | content |
 |---|---|---|
@@ -32,16 +34,25 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from rehabpm.components.recorder import WIDTH, column
+from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
 from rehabpm.kinematics import JOINT_NAMES, forward, quaternion_from_pitch_yaw
-from rehabpm.recording.mcap import Ros2BagWriter, joint_state, pose_stamped, typestore
+from rehabpm.recording.bag import Ros2BagWriter
+from rehabpm.recording.messages import joint_state, pose_stamped, typestore
+from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+from rehabpm.rt.sidecar import Sidecar
 
 __all__ = [
+    "CLOSED",
+    "FAILED",
     "FRAME_ID",
+    "READY",
     "TOPICS",
     "EventMailbox",
     "RecorderProcess",
@@ -61,7 +72,12 @@ TOPICS = {
 
 
 class RecordingWriter:
-    """Background writer of the recorder's rows into a rosbag2 (MCAP) directory."""
+    """Background writer of the recorder's rows into a rosbag2 (MCAP) directory.
+
+    ``bag_writer`` makes the bag (called as ``bag_writer(directory, TOPICS,
+    segment_duration_s=...)``; default :class:`~rehabpm.recording.bag.Ros2BagWriter`),
+    e.g. one whose writes fail, to test what a failing disk does.
+    """
 
     def __init__(
         self,
@@ -72,6 +88,7 @@ class RecordingWriter:
         poll_s: float = 0.02,
         segment_duration_s: float = 1.0,
         events=None,
+        bag_writer: Callable[..., Ros2BagWriter] | None = None,
     ) -> None:
         if ring.width != WIDTH:
             raise ValueError(f"recording: the ring is {ring.width} wide, rows are {WIDTH}")
@@ -90,11 +107,12 @@ class RecordingWriter:
         self._error: BaseException | None = None
         self.error_text: str | None = None
         """Set (once) if writing failed; the loop's recorder then stops the run."""
+        self._bag_writer = Ros2BagWriter if bag_writer is None else bag_writer
         self._bag: Ros2BagWriter | None = None
 
     def open(self) -> None:
         """Create the bag (its directory and first segment)."""
-        self._bag = Ros2BagWriter(
+        self._bag = self._bag_writer(
             self.directory, TOPICS, segment_duration_s=self.segment_duration_s
         )
 
@@ -212,7 +230,7 @@ class RecordingWriter:
 # load for as long as the fair scheduler keeps the writer off a CPU
 # (rt.realtime.helper_setup). A real-time run's recorder therefore offers its
 # rows to a shared-memory ring (rt.shm.SharedRing) and a sidecar process
-# ``python -m rehabpm.recording.writer CONFIG`` writes the bag.
+# ``python -m rehabpm.recording.sidecar CONFIG`` writes the bag.
 
 READY, CLOSED, FAILED = 1, 0, 2
 """Flag bits of the row ring: the sidecar is writing / the run ended / writing failed."""
@@ -233,9 +251,6 @@ class EventMailbox:
     """
 
     def __init__(self, slots: int, flight_rows: int, *, names: list[str] | None = None) -> None:
-        from rehabpm.components.safety import FLIGHT_COLUMNS
-        from rehabpm.rt.shm import SharedBlock, new_name
-
         self.flight_rows = int(flight_rows)
         self.capacity = 4096 + 8 * self.flight_rows * len(FLIGHT_COLUMNS)
         create = names is None
@@ -289,8 +304,6 @@ class EventMailbox:
     @property
     def events(self) -> list:
         """The events received so far (``SafetyEvent``), in the order they were logged."""
-        from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
-
         while len(self._received) < len(self.slots):
             raw = self.slots[len(self._received)].read_new()
             if raw is None:
@@ -313,11 +326,6 @@ class RecorderProcess:
     """The run's side of a recorder sidecar: the shared ring, the events, the process."""
 
     def __init__(self, rows: int, period_s: float, robot) -> None:
-        from rehabpm.components.recorder import WIDTH
-        from rehabpm.components.safety import FaultCode
-        from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
-        from rehabpm.rt.sidecar import Sidecar
-
         self.robot = robot
         self.ring = SharedRing(new_name("rec"), rows, WIDTH, create=True)
         try:
@@ -326,13 +334,11 @@ class RecorderProcess:
         except BaseException:
             self.ring.close()
             raise
-        self._sidecar = Sidecar("rehabpm.recording.writer", "the recorder")
+        self._sidecar = Sidecar("rehabpm.recording.sidecar", "the recorder")
         self._error: str | None = None
         self._checks = 0
 
     def start(self, directory: Path, loop_cpu: int | None, timeout_s: float = 60.0) -> None:
-        import time
-
         self._sidecar.start({
             "robot": str(self.robot.source), "directory": str(directory),
             "ring": self.ring.spec(), "status": self.status.spec(),
@@ -368,11 +374,7 @@ class RecorderProcess:
         """Hand over the last events, close the ring, wait for the bag; the counts."""
         self.mailbox.forward()
         self.ring.set_flag(CLOSED)
-        killed = self._sidecar.finish(60.0)
-        report = self._sidecar.read_report() or {
-            "error": killed or f"the recorder ended without a report: {self._sidecar.stderr_tail()}"
-        }
-        report["error"] = report.get("error") or killed
+        report = self._sidecar.collect_report(60.0)
         report["rows_offered"] = self.ring.offered
         report["rows_dropped"] = self.ring.dropped
         report["safety_events_not_sent"] = self.mailbox.not_sent
@@ -385,56 +387,3 @@ class RecorderProcess:
         for block in (self.ring, self.status, self.mailbox):
             block.close()
         self._sidecar.close()
-
-
-class _Sidecar:
-    def __init__(self, config: dict) -> None:
-        from rehabpm.robot import Robot
-        from rehabpm.rt.shm import SharedBlock, SharedRing
-
-        self.config = config
-        self.ring = SharedRing.attach(config["ring"])
-        self.status = SharedBlock.attach(config["status"])
-        self.mailbox = EventMailbox.attach(config["events"])
-        self.writer = RecordingWriter(
-            config["directory"],
-            self.ring,
-            Robot.load(config["robot"]).geometry,
-            events=self.mailbox,
-        )
-
-    def run(self) -> None:
-        import time
-
-        writer = self.writer
-        try:
-            writer.open()
-        except BaseException as exc:
-            writer.error_text = f"{type(exc).__name__}: {exc}"
-        else:
-            self.ring.set_flag(READY)
-
-            def stopped(poll_s: float) -> bool:
-                time.sleep(poll_s)
-                # The run closed the ring, or it is gone (killed: then so are we, by
-                # PR_SET_PDEATHSIG, unless that came too late).
-                return self.ring.flag(CLOSED) or not self.parent.alive()
-
-            writer.write_until(stopped)
-        if writer.error_text is not None:
-            self.status.write(writer.error_text.encode()[:4096])
-            self.ring.set_flag(FAILED)
-        report = writer.report()
-        report["sidecar_affinity"] = getattr(self, "affinity", None)
-        del report["rows_dropped"]  # the run counts them (the producer's side)
-        Path(self.config["report"]).write_text(json.dumps(report))
-        for block in (self.ring, self.status, self.mailbox):
-            block.close()
-
-
-if __name__ == "__main__":
-    import sys
-
-    from rehabpm.rt.sidecar import sidecar_main
-
-    sidecar_main(sys.argv[1:], _Sidecar)
