@@ -26,6 +26,7 @@ from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
 from rehabpm.ros2 import msgs as msg
 from rehabpm.ros2.bridge import PUBLISHED_TOPICS
 from rehabpm.ros2.dds import NetworkOptions, participant, ros2_qos
+from rehabpm.rt.shm import keep_off_cpu
 
 
 def main() -> None:
@@ -41,8 +42,6 @@ def main() -> None:
     parser.add_argument("--avoid-cpu", type=int, default=None, help="Stay off this CPU.")
     args = parser.parse_args()
     if args.avoid_cpu is not None:
-        from rehabpm.rt.shm import keep_off_cpu
-
         keep_off_cpu(args.avoid_cpu)
     dp = participant(NetworkOptions(domain_id=args.domain))
     readers = {}

@@ -12,7 +12,7 @@ from rehabpm.kinematics import forward, inverse, pitch_yaw_from_quaternion
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
 from rehabpm.robot import Robot
 from rehabpm.ros2 import msgs as msg
-from rehabpm.ros2.bridge import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
+from rehabpm.ros2.commands import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
 from rehabpm.rt import Clock, ComponentState
 from rehabpm.rt.shm import SharedBlock, new_name
 from rehabpm.trajectories import (

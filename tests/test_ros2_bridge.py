@@ -17,10 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rehabpm.cli import app
 from rehabpm.components.safety import SafetyMode
 from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
+from rehabpm.recording.messages import typestore
+from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
+from rehabpm.ros2.dds import LOOPBACK_CONFIG_XML, NetworkError, NetworkOptions, cyclone_config_xml
+from rehabpm.rt import DeploymentError
 from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,8 +45,6 @@ def _peer(out: Path, seconds: float, commands: list[dict], *extra: str) -> subpr
 
 
 def _run_with_bridge(path: Path, duration_s: float, options=None):
-    from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
-
     deployment = load_deployment(path)
     bridge = Ros2Bridge(deployment, robot_of(deployment), options or Ros2Options(rate_hz=RATE_HZ))
     run = run_deployment(
@@ -90,8 +93,6 @@ def test_a_separate_process_receives_joint_states_at_the_configured_rate(session
 
 
 def test_messages_decode_with_the_ros2_jazzy_typestore(session):
-    from rehabpm.recording.mcap import typestore
-
     _, peer, geometry, _ = session
     store = typestore()
     for topic, name in (("/joint_states", "sensor_msgs/msg/JointState"),
@@ -138,8 +139,6 @@ def test_every_urdf_link_is_on_tf_and_every_joint_on_joint_states(session):
 
 
 def test_the_urdf_sent_is_the_robots(session):
-    from rehabpm.recording.mcap import typestore
-
     _, peer, _, _ = session
     assert peer["/robot_description"]["count"] == 1
     cdr = bytes.fromhex(peer["/robot_description"]["first_cdr_hex"][0])
@@ -187,8 +186,6 @@ def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
 
 
 def test_bad_network_options_are_refused_before_anything_runs(monkeypatch):
-    from rehabpm.ros2.dds import NetworkError, NetworkOptions, cyclone_config_xml
-
     monkeypatch.setenv("ROS_DOMAIN_ID", "300")
     with pytest.raises(NetworkError, match="ROS_DOMAIN_ID"):
         NetworkOptions().resolved_domain()
@@ -204,12 +201,25 @@ def test_bad_network_options_are_refused_before_anything_runs(monkeypatch):
         cyclone_config_xml(NetworkOptions(interface='lo"/><x'))
 
 
+def test_options_travel_to_a_sidecar_as_data_and_come_back_the_same():
+    options = NetworkOptions(domain_id=5, interface="eth0", multicast=True, peers=("10.0.0.2",))
+    data = options.to_dict()
+    assert json.loads(json.dumps(data)) == data
+    assert NetworkOptions.from_dict(data) == options
+    assert NetworkOptions.from_dict(options.describe()) == options
+    # A command line's flags: what is not given takes the default; no peer is no peer.
+    assert NetworkOptions.from_dict({"domain_id": None, "peers": None}) == NetworkOptions()
+    assert NetworkOptions.from_dict({"peers": []}).peers == ()
+    with pytest.raises(NetworkError, match="unknown keys"):
+        NetworkOptions.from_dict({"domian_id": 3})
+    ros2 = Ros2Options(rate_hz=20.0, command_lead_s=0.2, network=options)
+    assert Ros2Options.from_dict(json.loads(json.dumps(ros2.to_dict()))) == ros2
+
+
 def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
     import xml.etree.ElementTree as ET
 
     from cyclonedds.domain import Domain
-
-    from rehabpm.ros2.dds import LOOPBACK_CONFIG_XML
 
     path = REPO / "robots" / "cyclonedds_loopback.xml"
     shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode").replace("\n", "")
@@ -220,8 +230,6 @@ def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
 def test_rehabpm_urdf_writes_the_shipped_file(tmp_path):
     from typer.testing import CliRunner
 
-    from rehabpm.cli import app
-
     out = tmp_path / "robot.urdf"
     result = CliRunner().invoke(app, ["urdf", "--out", str(out)])
     assert result.exit_code == 0, result.output
@@ -230,8 +238,6 @@ def test_rehabpm_urdf_writes_the_shipped_file(tmp_path):
 
 def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
     from typer.testing import CliRunner
-
-    from rehabpm.cli import app
 
     runner = CliRunner()
     result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid_distributed.toml"),
@@ -244,9 +250,6 @@ def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
 
 def test_a_run_that_fails_before_starting_releases_the_bridges_shared_memory(tmp_path):
     import os
-
-    from rehabpm.ros2.bridge import Ros2Bridge
-    from rehabpm.rt import DeploymentError
 
     deployment = load_deployment(ROS2_DEPLOYMENT)
     bridge = Ros2Bridge(deployment, robot_of(deployment))
