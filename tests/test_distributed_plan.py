@@ -10,13 +10,8 @@ import numpy as np
 import pytest
 
 from rehabpm.components import REGISTRY
-from rehabpm.distributed.transport import (
-    HISTORY,
-    _RemoteInputBase,
-    group_deployment,
-    plan_groups,
-    topic_of,
-)
+from rehabpm.distributed.plan import group_deployment, plan_groups, topic_of
+from rehabpm.distributed.remote import HISTORY, RemoteInput
 from rehabpm.experiments.distributed import launch_order
 from rehabpm.rt import Clock, Deployment, DeploymentError, Freshness
 from rehabpm.rt.ports import LatestConnection
@@ -187,7 +182,7 @@ def test_the_loop_group_gets_proxies_and_a_reference_timeout(plan):
     a = loop.activity
     assert (a.executor, a.cpu, a.priority) == ("realtime", 1, 80)
     graph = loop.build()
-    assert isinstance(graph.by_name["ik"], _RemoteInputBase)
+    assert isinstance(graph.by_name["ik"], RemoteInput)
     assert graph.by_name["ik"].output_ports["q_ref"].spec == plan.remote[0].spec
 
 

@@ -1,7 +1,7 @@
 """Run one group of a distributed deployment (``rehabpm node``), or all of them on this host.
 
 :func:`run_node` runs a group in this process: its components and the
-proxies of :mod:`rehabpm.distributed.transport`, on the real-time executor,
+proxies of :mod:`rehabpm.distributed.remote`, on the real-time executor,
 with the twin if the group has the card components. :func:`launch` starts
 every group as its own ``rehabpm node`` process (receivers first) and
 collects their summaries: what ``rehabpm run`` does with a deployment that
@@ -19,6 +19,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rehabpm.distributed.plan import group_deployment, plan_groups
+from rehabpm.distributed.transport import DistributedTransport
 from rehabpm.ros2.dds import NetworkOptions
 from rehabpm.run import Run, load_deployment, run_deployment
 
@@ -41,8 +43,6 @@ def run_node(
     ``session`` separates runs of the same deployment on one DDS domain (its topics
     get it as a level); every group of a run must be given the same.
     """
-    from rehabpm.distributed.transport import DistributedTransport, group_deployment, plan_groups
-
     plan = plan_groups(load_deployment(path))
     deployment = group_deployment(plan, group)
     transport = DistributedTransport(plan, group, network, ends_at_s=duration_s, session=session)
@@ -60,8 +60,6 @@ def run_node(
 
 def launch_order(path: str | Path) -> list[str]:
     """Groups in start order: receivers before the groups that send to them."""
-    from rehabpm.distributed.transport import plan_groups
-
     plan = plan_groups(load_deployment(path))
     groups = list(plan.spec.groups)
     senders_of = {g: {r.sender for r in plan.inputs_of(g)} for g in groups}
