@@ -337,3 +337,17 @@ def test_binary_file_raises_deployment_error(tmp_path) -> None:
     path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     with pytest.raises(DeploymentError, match="not valid TOML"):
         Deployment.load(path, REGISTRY)
+
+
+def test_a_refused_property_is_carried_as_a_structured_error():
+    from rehabpm.components import REGISTRY
+    from rehabpm.paths import PAPER_DEPLOYMENT
+    from rehabpm.rt import Deployment, DeploymentError
+
+    deployment = Deployment.load(PAPER_DEPLOYMENT, REGISTRY)
+    with pytest.raises(DeploymentError) as caught:
+        deployment.with_properties("pid", {"kp_v_per_m": [float("nan"), 1.0, 1.0, 1.0]})
+    (refused,) = caught.value.component_errors
+    assert refused.component == "pid"
+    errors = refused.validation.errors()
+    assert [(e["loc"], e["type"]) for e in errors] == [(("kp_v_per_m", 0), "finite_number")]

@@ -57,7 +57,7 @@ INJECTED = {
 
 # case: (exception, stage, refusing component, the file's key, what is wrong with it)
 REFUSED = {
-    "nan_gain": ("DeploymentError", "LOAD", None, None, None),
+    "nan_gain": ("DeploymentError", "LOAD", "pid", ["kp_v_per_m", 0], "finite_number"),
     "target_outside_workspace": ("RunError", "CONFIGURE", "reference", None, None),
     "trajectory_too_fast": ("RunError", "CONFIGURE", "reference", None, None),
     "near_singular_path": ("RunError", "CONFIGURE", "reference", None, None),

@@ -46,7 +46,22 @@ class ComponentState(Enum):
 
 
 class ComponentError(ValueError):
-    """A component was misdeclared, misconfigured or asked for an impossible transition."""
+    """A component was misdeclared, misconfigured or asked for an impossible transition.
+
+    ``component`` names the component when known; ``validation`` is the pydantic
+    error of refused properties (its ``errors()`` give each key and why).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        component: str | None = None,
+        validation: ValidationError | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.component = component
+        self.validation = validation
 
 
 class NoProperties(BaseModel):
@@ -76,7 +91,9 @@ class Component:
                     for e in exc.errors()
                 )
                 raise ComponentError(
-                    f"component {name!r} ({type(self).__name__}): {details}"
+                    f"component {name!r} ({type(self).__name__}): {details}",
+                    component=name,
+                    validation=exc,
                 ) from None
         self.state = ComponentState.PRE_OPERATIONAL
         self.error_reason = ""

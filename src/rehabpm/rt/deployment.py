@@ -52,7 +52,15 @@ __all__ = ["Activity", "Deployment", "DeploymentError"]
 
 
 class DeploymentError(ValueError):
-    """A deployment file is missing, invalid, or describes a graph that cannot be built."""
+    """A deployment file is missing, invalid, or describes a graph that cannot be built.
+
+    ``component_errors`` holds the :class:`ComponentError` of each component whose
+    properties were refused (what a program judges by, rather than the message).
+    """
+
+    def __init__(self, message: str, *, component_errors: Sequence[ComponentError] = ()) -> None:
+        super().__init__(message)
+        self.component_errors = tuple(component_errors)
 
 
 class Activity(BaseModel):
@@ -149,7 +157,9 @@ class Deployment:
         try:
             return cls(spec, source, registry)
         except (ComponentError, GraphError, ValueError) as exc:
-            raise DeploymentError(f"{where}: {exc}") from None
+            raise DeploymentError(
+                f"{where}: {exc}", component_errors=_component_errors(exc)
+            ) from None
 
     def with_properties(self, name: str, properties: Mapping[str, Any]) -> Deployment:
         """A copy whose component ``name`` has ``properties`` merged over its own (validated)."""
@@ -161,7 +171,9 @@ class Deployment:
         try:
             return Deployment(spec, self.source, self.registry)
         except (ComponentError, GraphError, ValueError) as exc:
-            raise DeploymentError(f"{self.source or 'deployment'}: {exc}") from None
+            raise DeploymentError(
+                f"{self.source or 'deployment'}: {exc}", component_errors=_component_errors(exc)
+            ) from None
 
     def build(
         self,
@@ -175,6 +187,7 @@ class Deployment:
         """
         components = []
         problems = []
+        refused: list[ComponentError] = []
         for i, c in enumerate(self.spec.component):
             cls = self.registry.get(c.type)
             if cls is None:
@@ -187,8 +200,11 @@ class Deployment:
                 components.append(cls(c.name, c.properties))
             except ComponentError as exc:
                 problems.append(f"component[{i}]: {exc}")
+                refused.append(exc)
         if problems:
-            raise DeploymentError("\n  ".join(["invalid components:", *problems]))
+            raise DeploymentError(
+                "\n  ".join(["invalid components:", *problems]), component_errors=refused
+            )
         components.extend(extra_components)
         graph = Graph(components, [*self.connections, *extra_connections])
         outputs = {f"{c.name}.{p}" for c in components for p in c.output_ports}
@@ -196,3 +212,10 @@ class Deployment:
         if unknown:
             raise DeploymentError(f"trace.ports: {unknown} are not outputs 'component.port'")
         return graph
+
+
+def _component_errors(exc: Exception) -> tuple[ComponentError, ...]:
+    """The component errors ``exc`` is or carries (kept when an error is re-worded)."""
+    if isinstance(exc, DeploymentError):
+        return exc.component_errors
+    return (exc,) if isinstance(exc, ComponentError) else ()

@@ -97,8 +97,6 @@ class Refusal:
     """The file's key its validation error names (pydantic's ``loc``)."""
     problem: str | None = None
     """What the validation error says of it (pydantic's error ``type``, e.g. ``missing``)."""
-    named: str | None = None
-    """A key the message names: only for an error that carries nothing structured."""
 
     @classmethod
     def of(cls, exc: Exception, graph: Graph | None) -> Refusal:
@@ -113,6 +111,9 @@ class Refusal:
                 pre = refusing[0].state is ComponentState.PRE_OPERATIONAL
                 stage = Stage.CONFIGURE if pre else Stage.START
         key = problem = None
+        component_errors = getattr(exc, "component_errors", ())
+        if component_errors:  # a deployment's component refused its properties
+            component = component_errors[0].component
         validation = _validation_error(exc)
         if validation is not None:
             first = validation.errors()[0]
@@ -128,7 +129,6 @@ class Refusal:
                 getattr(self, name) is None or getattr(self, name) == getattr(seen, name)
                 for name in ("component", "key", "problem")
             )
-            and (self.named is None or self.named in str(exc))
         )
 
     def to_dict(self) -> dict:
@@ -142,7 +142,11 @@ class Refusal:
 
 
 def _validation_error(exc: BaseException) -> ValidationError | None:
-    """The pydantic error behind ``exc`` (kept as its context when re-raised ``from None``)."""
+    """The pydantic error behind ``exc``: the one a deployment's component error carries, or
+    the one kept as its context when re-raised ``from None``."""
+    for refused in getattr(exc, "component_errors", ()):
+        if refused.validation is not None:
+            return refused.validation
     seen: set[int] = set()
     while exc is not None and id(exc) not in seen:
         if isinstance(exc, ValidationError):
@@ -413,7 +417,7 @@ def refused_outcome(
         {"error": "" if exc is None else str(exc)[:400]},
         refusal=seen,
         twin=end,
-        limits={"refusal": expect.to_dict() | {"named": expect.named}},
+        limits={"refusal": expect.to_dict()},
     )
 
 

@@ -175,9 +175,14 @@ CASES: list[Case] = [
         "nan_gain",
         "a PID gain is NaN in the deployment file",
         "refused before start (the deployment, naming kp_v_per_m); drives never enabled",
-        # The deployment's error carries only text: its type, the stage and the key it names.
         refused(
-            Refusal(DeploymentError, Stage.LOAD, named="kp_v_per_m"),
+            Refusal(
+                DeploymentError,
+                Stage.LOAD,
+                component="pid",
+                key=("kp_v_per_m", 0),
+                problem="finite_number",
+            ),
             properties={"pid": {"kp_v_per_m": [math.nan, 1.0, 1.0, 1.0]}},
         ),
     ),
