@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from rehabpm.version import __version__
 
 if TYPE_CHECKING:  # what type checkers and IDEs see; at run time, __getattr__ below
-    from rehabpm.components.safety import FaultCode, Reaction, SafetyMode
+    from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode
     from rehabpm.geometry import Geometry
     from rehabpm.kinematics import forward, inverse, inverse_full, jacobian
     from rehabpm.paths import PAPER_DEPLOYMENT, deployment_file
@@ -48,9 +48,9 @@ _HOMES = {
     "RunStatus": "rehabpm.rt",
     "ExecutorKind": "rehabpm.rt",
     "FaultKind": "rehabpm.rt",
-    "FaultCode": "rehabpm.components.safety",
-    "Reaction": "rehabpm.components.safety",
-    "SafetyMode": "rehabpm.components.safety",
+    "FaultCode": "rehabpm.components.safety_events",
+    "Reaction": "rehabpm.components.safety_events",
+    "SafetyMode": "rehabpm.components.safety_events",
 }
 
 __all__ = [

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rehabpm.components.safety import FaultCode, Reaction, SafetyMode, event_header
+from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode, event_header
 from rehabpm.rt import ExecutorKind, FaultKind, RunStatus
 
 __all__ = [

@@ -33,19 +33,32 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from enum import IntEnum
+from dataclasses import dataclass
 from typing import Annotated
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from rehabpm.components._common import joints_port, pose_port
+from rehabpm.components.safety_events import (
+    FLIGHT_COLUMNS,
+    LOSES_HOMING,
+    REACTIONS,
+    FaultCode,
+    Homing,
+    Reaction,
+    SafetyEvent,
+    SafetyLog,
+    SafetyMode,
+    event_header,
+)
 from rehabpm.hardware.cards import CardError
 from rehabpm.rt import Component, Freshness, PortSpec
 from rehabpm.schema import NonNegative, Positive, Positive4
 
+# The vocabulary is defined in safety_events and named here too, where users look for it.
 __all__ = [
+    "FLIGHT_COLUMNS",
     "FaultCode",
     "Homing",
     "Reaction",
@@ -53,160 +66,8 @@ __all__ = [
     "SafetyLog",
     "SafetyMode",
     "SafetyMonitor",
+    "event_header",
 ]
-
-
-class SafetyMode(IntEnum):
-    RUN = 0
-    PROTECTIVE_STOP = 1
-    STOPPING = 2
-    STOPPED = 3
-
-
-class Reaction(IntEnum):
-    """Stop categories (IEC 60204-1), in order of severity."""
-
-    NONE = 0
-    PROTECTIVE = 2  # category 2: hold with power on
-    CONTROLLED = 3  # category 1: controlled stop, then power off and brakes
-    IMMEDIATE = 4  # category 0: power off and brakes at once
-
-    @property
-    def category(self) -> int:
-        return {Reaction.PROTECTIVE: 2, Reaction.CONTROLLED: 1, Reaction.IMMEDIATE: 0}.get(self, -1)
-
-
-class FaultCode(IntEnum):
-    EMERGENCY_STOP = 1
-    SENSOR_NOT_FINITE = 2
-    REFERENCE_NOT_FINITE = 3
-    ENCODER_JUMP = 4
-    ENCODER_FROZEN = 5
-    MOTOR_RUNAWAY = 6
-    STROKE_LIMIT = 7
-    REFERENCE_STROKE_LIMIT = 8
-    VELOCITY_LIMIT = 9
-    REFERENCE_VELOCITY_LIMIT = 10
-    REFERENCE_ACCELERATION_LIMIT = 11
-    WORKSPACE_LIMIT = 12
-    FOLLOWING_ERROR = 13
-    OVERLOAD = 14
-    SATURATION = 15
-    STANDSTILL_VIOLATED = 16
-    ENCODER_CARD = 17
-    COMPONENT_FAULT = 18
-    DRIVE_POWER_LOST = 19
-    REFERENCE_STALE = 20
-
-
-REACTIONS = {
-    FaultCode.EMERGENCY_STOP: Reaction.CONTROLLED,
-    FaultCode.SENSOR_NOT_FINITE: Reaction.IMMEDIATE,
-    FaultCode.REFERENCE_NOT_FINITE: Reaction.PROTECTIVE,
-    FaultCode.ENCODER_JUMP: Reaction.IMMEDIATE,
-    FaultCode.ENCODER_FROZEN: Reaction.IMMEDIATE,
-    FaultCode.MOTOR_RUNAWAY: Reaction.IMMEDIATE,
-    FaultCode.STROKE_LIMIT: Reaction.CONTROLLED,
-    FaultCode.REFERENCE_STROKE_LIMIT: Reaction.PROTECTIVE,
-    FaultCode.VELOCITY_LIMIT: Reaction.IMMEDIATE,
-    FaultCode.REFERENCE_VELOCITY_LIMIT: Reaction.PROTECTIVE,
-    FaultCode.REFERENCE_ACCELERATION_LIMIT: Reaction.PROTECTIVE,
-    FaultCode.WORKSPACE_LIMIT: Reaction.PROTECTIVE,
-    FaultCode.FOLLOWING_ERROR: Reaction.CONTROLLED,
-    FaultCode.OVERLOAD: Reaction.CONTROLLED,
-    FaultCode.SATURATION: Reaction.CONTROLLED,
-    FaultCode.STANDSTILL_VIOLATED: Reaction.CONTROLLED,
-    FaultCode.ENCODER_CARD: Reaction.IMMEDIATE,
-    FaultCode.COMPONENT_FAULT: Reaction.IMMEDIATE,
-    FaultCode.DRIVE_POWER_LOST: Reaction.IMMEDIATE,
-    FaultCode.REFERENCE_STALE: Reaction.PROTECTIVE,
-}
-
-LOSES_HOMING = {
-    FaultCode.ENCODER_JUMP,
-    FaultCode.ENCODER_FROZEN,
-    FaultCode.ENCODER_CARD,
-    FaultCode.DRIVE_POWER_LOST,
-}
-"""After these the joint offsets cannot be trusted: homing is required again."""
-"""The reaction to each fault (docs/safety.md says why)."""
-
-
-@dataclass
-class Homing:
-    """Whether the joint offsets are known. Incremental encoders lose them at power-off."""
-
-    homed: bool = False
-    method: str = ""
-
-    def confirm_park_pose(self) -> None:
-        """The operator confirms the robot rests at its park (home) pose."""
-        self.homed = True
-        self.method = "operator-confirmed park pose"
-
-    def invalidate(self, reason: str) -> None:
-        self.homed = False
-        self.method = f"lost: {reason}"
-
-
-def event_header(
-    monotonic_ns: int | None,
-    time_s: float,
-    code: FaultCode,
-    reaction: Reaction,
-    message: str,
-    flight_recorder_rows: int,
-) -> dict:
-    """An event's fields as ``summary.json`` and ``safety_events.json`` write them."""
-    return {
-        "monotonic_ns": monotonic_ns,
-        "time_s": time_s,
-        "code": code.name,
-        "reaction": reaction.name,
-        "stop_category": reaction.category,
-        "message": message,
-        "flight_recorder_rows": flight_recorder_rows,
-    }
-
-
-@dataclass
-class SafetyEvent:
-    monotonic_ns: int
-    time_s: float
-    code: FaultCode
-    reaction: Reaction
-    message: str
-    flight_recorder: np.ndarray = field(repr=False)
-    """The last second of loop data before the event: rows of ``FLIGHT_COLUMNS``."""
-
-    def to_dict(self, *, with_data: bool = False) -> dict:
-        out = event_header(
-            self.monotonic_ns, self.time_s, self.code, self.reaction, self.message,
-            int(self.flight_recorder.shape[0]),
-        )  # fmt: skip
-        if with_data:
-            out["flight_recorder_columns"] = list(FLIGHT_COLUMNS)
-            out["flight_recorder"] = self.flight_recorder.tolist()
-        return out
-
-
-FLIGHT_COLUMNS = (
-    "time_s",
-    *(f"q{i}" for i in range(4)),
-    *(f"v{i}" for i in range(4)),
-    *(f"q_ref{i}" for i in range(4)),
-    *(f"u{i}" for i in range(4)),
-)
-
-
-class SafetyLog:
-    """Events of one run (appended only on a fault: allocation there is acceptable)."""
-
-    def __init__(self) -> None:
-        self.events: list[SafetyEvent] = []
-
-    def to_dict(self) -> list[dict]:
-        return [e.to_dict() for e in self.events]
 
 
 @dataclass(frozen=True)
