@@ -58,12 +58,10 @@ def network_options(
     multicast: bool = False,
 ) -> NetworkOptions:
     """The DDS network of a run or a node; ``peers`` empty or ``None``: this host only."""
-    return NetworkOptions(
-        domain_id=domain_id,
-        interface=interface,
-        multicast=multicast,
-        **({"peers": tuple(peers)} if peers else {}),
-    )
+    return NetworkOptions.from_dict(
+        {"domain_id": domain_id, "interface": interface, "multicast": multicast,
+         "peers": peers or None}
+    )  # fmt: skip
 
 
 def attachments_for(

@@ -30,7 +30,7 @@ from rehabpm.analysis import tracking_errors
 from rehabpm.components import REGISTRY
 from rehabpm.components.recorder import WIDTH, Recorder, wiring
 from rehabpm.components.reference import ReferenceInbox
-from rehabpm.components.safety import Homing, SafetyLog, SafetyMode, SafetyMonitor
+from rehabpm.components.safety import Homing, SafetyLog, SafetyMode, safety_mode_of
 from rehabpm.geometry import robot_file
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot
@@ -367,10 +367,7 @@ def summarise(
 
 def final_safety_mode(graph: Graph) -> SafetyMode | None:
     """The mode the graph's safety monitor is in (``None`` without one)."""
-    for component in graph.order:
-        if isinstance(component, SafetyMonitor) and hasattr(component, "mode"):
-            return SafetyMode(component.mode)
-    return None
+    return safety_mode_of(graph.order)
 
 
 class _Recording:

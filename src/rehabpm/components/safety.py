@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -67,6 +68,7 @@ __all__ = [
     "SafetyMode",
     "SafetyMonitor",
     "event_header",
+    "safety_mode_of",
 ]
 
 
@@ -515,3 +517,12 @@ class SafetyMonitor(Component):
 
     def exception_hook(self) -> None:
         self._out_enable.write([False])
+
+
+def safety_mode_of(components: Iterable[Component]) -> SafetyMode | None:
+    """The mode of the first started :class:`SafetyMonitor` among ``components``
+    (a graph's ``order``); ``None`` when there is none."""
+    for component in components:
+        if isinstance(component, SafetyMonitor) and hasattr(component, "mode"):
+            return SafetyMode(int(component.mode))
+    return None

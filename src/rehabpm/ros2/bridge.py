@@ -64,7 +64,7 @@ import numpy as np
 
 from rehabpm.components.recorder import WIDTH, Tap, wiring
 from rehabpm.components.reference import ExternalReference
-from rehabpm.components.safety import SafetyMode, SafetyMonitor
+from rehabpm.components.safety import safety_mode_of
 from rehabpm.ros2 import msgs as msg
 from rehabpm.ros2.commands import COMMAND_BYTES, SharedReferenceInbox
 from rehabpm.ros2.dds import NetworkOptions
@@ -231,9 +231,9 @@ class Ros2Bridge:
                     "compute_max_us": stats.max_compute_ns / 1e3,
                     "period_s": executor.period_s, "clock_s": executor.clock.now_s,
                 }  # fmt: skip
-            for c in executor.graph.order:
-                if isinstance(c, SafetyMonitor) and hasattr(c, "mode"):
-                    status["safety_mode"] = SafetyMode(int(c.mode)).name
+            mode = safety_mode_of(executor.graph.order)
+            if mode is not None:
+                status["safety_mode"] = mode.name
             log = executor.resources.get("safety_log")
             if log is not None:
                 status["events"] = [
