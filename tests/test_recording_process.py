@@ -20,7 +20,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent, SafetyLog
+from rehabpm.components.safety_events import (
+    FLIGHT_COLUMNS,
+    FaultCode,
+    Reaction,
+    SafetyEvent,
+    SafetyLog,
+)
 from rehabpm.recording.reader import bag_topics, read_bag
 from rehabpm.recording.writer import EventMailbox
 from rehabpm.rt import DeploymentError

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from rehabpm.cli import app
-from rehabpm.components.safety import SafetyMode
+from rehabpm.components.safety_events import SafetyMode
 from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion

@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from rehabpm.components.safety import FaultCode, Reaction, SafetyMode
+from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode
 from rehabpm.experiments.faults import CASES, CaseReaction, run_campaign
 from rehabpm.paths import PAPER_DEPLOYMENT
 from rehabpm.recording.reader import read_bag

@@ -5,14 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rehabpm.components.safety import (
-    FaultCode,
-    Homing,
-    Reaction,
-    SafetyLog,
-    SafetyMode,
-    SafetyMonitor,
-)
+from rehabpm.components.safety import SafetyMonitor
+from rehabpm.components.safety_events import FaultCode, Homing, Reaction, SafetyLog, SafetyMode
 from rehabpm.kinematics import inverse
 from rehabpm.robot import Robot
 from rehabpm.rt import Clock, OutputPort, PortSpec

@@ -30,7 +30,8 @@ from rehabpm.analysis import tracking_errors
 from rehabpm.components import REGISTRY
 from rehabpm.components.recorder import WIDTH, Recorder, wiring
 from rehabpm.components.reference import ReferenceInbox
-from rehabpm.components.safety import Homing, SafetyLog, SafetyMode, safety_mode_of
+from rehabpm.components.safety import safety_mode_of
+from rehabpm.components.safety_events import Homing, SafetyLog, SafetyMode
 from rehabpm.geometry import robot_file
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot

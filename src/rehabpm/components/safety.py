@@ -51,25 +51,12 @@ from rehabpm.components.safety_events import (
     SafetyEvent,
     SafetyLog,
     SafetyMode,
-    event_header,
 )
 from rehabpm.hardware.cards import CardError
 from rehabpm.rt import Component, Freshness, PortSpec
 from rehabpm.schema import NonNegative, Positive, Positive4
 
-# The vocabulary is defined in safety_events and named here too, where users look for it.
-__all__ = [
-    "FLIGHT_COLUMNS",
-    "FaultCode",
-    "Homing",
-    "Reaction",
-    "SafetyEvent",
-    "SafetyLog",
-    "SafetyMode",
-    "SafetyMonitor",
-    "event_header",
-    "safety_mode_of",
-]
+__all__ = ["SafetyMonitor", "SafetyProperties", "safety_mode_of"]
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from rehabpm.components.recorder import WIDTH, column
-from rehabpm.components.safety import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
+from rehabpm.components.safety_events import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
 from rehabpm.kinematics import JOINT_NAMES, forward, quaternion_from_pitch_yaw
 from rehabpm.recording.bag import Ros2BagWriter
 from rehabpm.recording.messages import joint_state, pose_stamped, typestore

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rehabpm.components.safety import FaultCode, Homing, Reaction, SafetyMode
+from rehabpm.components.safety_events import FaultCode, Homing, Reaction, SafetyMode
 from rehabpm.experiments.faults.harness import (
     CONTROLLED,
     IMMEDIATE,

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from rehabpm.components.safety import FaultCode, Homing, Reaction, SafetyMode
+from rehabpm.components.safety_events import FaultCode, Homing, Reaction, SafetyMode
 from rehabpm.paths import PAPER_DEPLOYMENT
 from rehabpm.rt import ComponentState, Graph, RunError
 from rehabpm.run import Run, RunHooks, load_deployment, robot_of, run_deployment

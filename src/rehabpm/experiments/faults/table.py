@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from rehabpm.components.safety import FaultCode as F
-from rehabpm.components.safety import Homing
+from rehabpm.components.safety_events import FaultCode as F
+from rehabpm.components.safety_events import Homing
 from rehabpm.experiments.faults import cases
 from rehabpm.experiments.faults.harness import (
     CONTROLLED,
