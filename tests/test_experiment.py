@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 from rehabpm import analysis
 from rehabpm.cli import app
 from rehabpm.experiments.paper import load_recording, metrics_from_recording, run_paper_experiment
-from rehabpm.recording.mcap import read_bag, recover
+from rehabpm.recording.reader import read_bag
+from rehabpm.recording.recovery import recover
 from rehabpm.run import run_deployment
 
 REPO = Path(__file__).resolve().parents[1]

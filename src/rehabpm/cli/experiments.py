@@ -143,7 +143,7 @@ def recover(
     ],
 ) -> None:
     """Rebuild complete recording files from what a killed run flushed."""
-    from rehabpm.recording.mcap import recover as recover_bag  # mcap: only when recovering
+    from rehabpm.recording.recovery import recover as recover_bag  # mcap: only when recovering
 
     with errors_to_exit():
         folder = run_dir / "recording" if (run_dir / "recording").is_dir() else run_dir

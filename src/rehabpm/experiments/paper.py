@@ -26,7 +26,7 @@ import numpy as np
 
 from rehabpm import analysis
 from rehabpm.paths import PAPER_DEPLOYMENT
-from rehabpm.recording.mcap import read_bag
+from rehabpm.recording.reader import read_bag
 from rehabpm.reports.experiment import write_figures, write_report
 from rehabpm.run import load_deployment, movement_properties, robot_of, run_deployment
 from rehabpm.summary import RunSummary

@@ -7,11 +7,10 @@
   rosbag2 directory (its files: :mod:`~rehabpm.recording.segments`; its
   messages: :mod:`~rehabpm.recording.messages`);
 - :mod:`~rehabpm.recording.recovery`: ``recover``, a bag completed after a crash;
-- :mod:`~rehabpm.recording.reader`: ``read_bag``, ``bag_topics``;
-- :mod:`~rehabpm.recording.mcap`: those names where the project first had them.
+- :mod:`~rehabpm.recording.reader`: ``read_bag``, ``bag_topics``.
 
 Import them from their modules: each loads mcap and rosbags, which this
 package itself does not (a process that only controls the robot may import it).
 """
 
-__all__ = ["bag", "mcap", "messages", "reader", "recovery", "segments", "sidecar", "writer"]
+__all__ = ["bag", "messages", "reader", "recovery", "segments", "sidecar", "writer"]
