@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rehabpm.hardware.cards import CardError, dac_codes, dac_volts, wrap_counts
+from rehabpm.hardware.cards import CardError, dac_codes, dac_volts, wrap_count_one, wrap_counts
 from rehabpm.robot import DAC_RANGES_V
 
 BIPOLAR_5 = (-5.0, 5.0)
@@ -152,6 +152,7 @@ def test_wrap_counts(bits: int, counts: int, expected: int) -> None:
     out = wrap_counts(np.array([counts], dtype=np.int64), bits)
     assert out.dtype == np.uint32
     assert out.tolist() == [expected]
+    assert wrap_count_one(counts, bits) == expected  # the cycle's plain-int form agrees
 
 
 def test_wrap_counts_array() -> None:

@@ -26,6 +26,7 @@ __all__ = [
     "dac_codes",
     "dac_volts",
     "dac_volts_one",
+    "wrap_count_one",
     "wrap_counts",
 ]
 
@@ -134,6 +135,12 @@ def wrap_counts(counts: np.ndarray, bits: int) -> np.ndarray:
     if not 1 <= bits <= 32:
         raise CardError(f"counter width {bits}: the counters are 1 to 32 bits wide")
     return np.mod(np.asarray(counts, dtype=np.int64), 1 << bits).astype(np.uint32)
+
+
+def wrap_count_one(count: int, bits: int) -> int:
+    """One count as :func:`wrap_counts` reports it; plain Python, for the cycle (on 4 axes
+    numpy's per-call cost exceeds the arithmetic)."""
+    return count % (1 << bits)
 
 
 def dac_code_one(volts: float, bits: int, lo: float, hi: float) -> int:

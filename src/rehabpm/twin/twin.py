@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rehabpm.description.mjcf import ModelOptions, build_mjcf
-from rehabpm.hardware.cards import CardError, wrap_counts
+from rehabpm.hardware.cards import CardError, wrap_count_one
 from rehabpm.kinematics import inverse_full
 from rehabpm.kinematics.limbs import JointCoordinates, spherical_angles
 from rehabpm.robot import Robot
@@ -390,7 +390,8 @@ class Twin:
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
             counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]
-        return wrap_counts(counts, self.robot.cards.counter_bits)
+        bits = self.robot.cards.counter_bits
+        return np.array([wrap_count_one(n, bits) for n in counts], dtype=np.uint32)
 
     def _preset_counts(self, counts: np.ndarray) -> None:
         qpos = self._physics.data.qpos
@@ -418,7 +419,7 @@ class Twin:
             q_index = (two_pi * boundary - phase) / g
             count = self._raw_count(k, q_index) + self._board.count_offset[k]
             self._board.index_seen[k] = True
-            self._board.index_counts[k] = wrap_counts(count, self.robot.cards.counter_bits)
+            self._board.index_counts[k] = wrap_count_one(count, self.robot.cards.counter_bits)
 
     # -- fault handles (the outside world, not the controller) ------------- #
 
