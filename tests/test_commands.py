@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from rehabpm.commands import SampledTrajectory, plan_joint_trajectory, plan_pose_command
 from rehabpm.components.reference import ExternalReference, ReferenceInbox
 from rehabpm.kinematics import forward, inverse, pitch_yaw_from_quaternion
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
@@ -15,14 +16,7 @@ from rehabpm.ros2 import msgs as msg
 from rehabpm.ros2.commands import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
 from rehabpm.rt import Clock, ComponentState
 from rehabpm.rt.shm import SharedBlock, new_name
-from rehabpm.trajectories import (
-    CommandLimits,
-    Hold,
-    SampledTrajectory,
-    TrajectoryError,
-    plan_joint_trajectory,
-    plan_pose_command,
-)
+from rehabpm.trajectories import CommandLimits, Hold, TrajectoryError
 from tests_paths import REPO
 
 PERIOD_S = 1e-3

@@ -18,7 +18,10 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("foundation", frozenset({"version", "paths", "schema"})),
     ("framework and card protocols", frozenset({"rt", "hardware"})),
-    ("model", frozenset({"geometry", "kinematics", "robot", "trajectories", "analysis"})),
+    (
+        "model",
+        frozenset({"geometry", "kinematics", "robot", "trajectories", "commands", "analysis"}),
+    ),
     ("descriptions, components, figures", frozenset({"description", "components", "reports"})),
     ("twin, recording, run records", frozenset({"twin", "recording", "summary"})),
     ("bridges", frozenset({"ros2", "distributed"})),

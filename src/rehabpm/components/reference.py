@@ -96,7 +96,7 @@ class ReferenceInbox:
     """Hand-over of references planned off the loop to :class:`ExternalReference`.
 
     The planner (e.g. the ROS 2 bridge's thread) builds a
-    :class:`~rehabpm.trajectories.SampledTrajectory` that starts from what the
+    :class:`~rehabpm.commands.SampledTrajectory` that starts from what the
     loop follows (``active``) at a time a little ahead, checks it, and stores it
     in ``pending`` (one attribute store: atomic under the GIL). The loop adopts
     it if it is still ahead of the clock, else counts it ``late``. Nothing waits.

@@ -20,7 +20,7 @@ Subscribed, when the deployment's reference is an ``ExternalReference``:
   ``q13, q23, q33, q42``.
 
 Both (:mod:`rehabpm.ros2.commands`) become a
-:class:`~rehabpm.trajectories.SampledTrajectory` planned from
+:class:`~rehabpm.commands.SampledTrajectory` planned from
 what the loop follows, ``command_lead_s`` ahead, and checked with
 :func:`~rehabpm.trajectories.check_trajectory` like every internal
 reference; a refused command is reported on ``/diagnostics`` (level WARN,

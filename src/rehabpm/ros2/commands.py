@@ -4,7 +4,7 @@ A ``/pose_command`` (geometry_msgs/PoseStamped) asks for a target
 ``(x, z, pitch, yaw)`` (:func:`pose_of`; a y or a roll is refused), a
 ``/joint_trajectory`` (trajectory_msgs/JointTrajectory) for waypoints of the
 actuated joints (:func:`joint_waypoints`). The bridge's sidecar plans each
-into a :class:`~rehabpm.trajectories.SampledTrajectory` and writes it as a
+into a :class:`~rehabpm.commands.SampledTrajectory` and writes it as a
 command block (:func:`command_block`) to shared memory, where
 :class:`SharedReferenceInbox` hands it to the loop's ``ExternalReference``.
 """
@@ -15,10 +15,10 @@ import math
 
 import numpy as np
 
+from rehabpm.commands import SampledTrajectory
 from rehabpm.kinematics import JOINT_NAMES, pitch_yaw_from_quaternion
 from rehabpm.ros2 import msgs as msg
 from rehabpm.rt.shm import SharedBlock
-from rehabpm.trajectories import SampledTrajectory
 
 __all__ = [
     "COMMAND_BYTES",
@@ -67,7 +67,7 @@ class SharedReferenceInbox:
 
     ``pending`` turns a new command block (header ``seq, based_on, start_s,
     period_s, n`` then ``n`` poses) into a
-    :class:`~rehabpm.trajectories.SampledTrajectory`; that allocation happens only
+    :class:`~rehabpm.commands.SampledTrajectory`; that allocation happens only
     when a command arrives. A command planned from another reference than the
     one the loop follows is never adopted (counted ``late``). What the loop
     follows and its counts are acknowledged in ``acks``: ``seq`` of ``active``,

@@ -21,6 +21,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
+from rehabpm.commands import plan_joint_trajectory, plan_pose_command
 from rehabpm.components.recorder import column
 from rehabpm.description.urdf import URDF_JOINT_NAMES, build_urdf, joint_positions, tf_transforms
 from rehabpm.kinematics import (
@@ -37,7 +38,7 @@ from rehabpm.ros2.commands import COMMAND_TOPICS, FRAME_ID, command_block, joint
 from rehabpm.ros2.dds import latest_only_qos, participant, ros2_qos
 from rehabpm.rt.shm import SharedBlock, SharedRing
 from rehabpm.rt.sidecar import SidecarProcess, sidecar_main
-from rehabpm.trajectories import Hold, TrajectoryError, plan_joint_trajectory, plan_pose_command
+from rehabpm.trajectories import Hold, TrajectoryError
 
 __all__ = ["Ros2BridgeSidecar", "main"]
 
