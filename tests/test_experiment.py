@@ -15,9 +15,9 @@ from rehabpm.experiments.paper import load_recording, metrics_from_recording, ru
 from rehabpm.recording.reader import read_bag
 from rehabpm.recording.recovery import recover
 from rehabpm.run import run_deployment
+from tests_paths import PAPER_PID
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_PID = REPO / "deployments" / "paper_pid.toml"
 runner = CliRunner()
 # Shorter than the experiment's movements, as slow: the twin tracks them as well.
 SHORT = {

@@ -59,3 +59,14 @@ def test_a_summary_with_wrong_shapes_is_refused(tmp_path):
     broken["tracking"]["rms_error_m"] = [0.0, 0.0, 0.0]
     with pytest.raises(ValueError, match=r"tracking.rms_error_m: expected 4 numbers"):
         RunSummary.from_dict(broken)
+
+
+def test_the_bundled_paths_are_the_checkout_s():
+    from rehabpm.paths import PAPER_DEPLOYMENT, deployment_file
+    from tests_paths import REPO
+
+    assert PAPER_DEPLOYMENT == REPO / "deployments" / "paper_pid.toml"
+    assert PAPER_DEPLOYMENT.is_file()
+    assert deployment_file("paper_pid_ros2") == REPO / "deployments" / "paper_pid_ros2.toml"
+    with pytest.raises(FileNotFoundError, match=r"no bundled deployment named 'nope' \(known: "):
+        deployment_file("nope")

@@ -22,6 +22,7 @@ from rehabpm.components.safety_events import SafetyMode
 from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
+from rehabpm.paths import PAPER_DEPLOYMENT
 from rehabpm.recording.messages import typestore
 from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
 from rehabpm.ros2.dds import LOOPBACK_CONFIG_XML, NetworkError, NetworkOptions, cyclone_config_xml
@@ -174,7 +175,7 @@ def test_a_deployment_with_an_internal_reference_refuses_commands(tmp_path):
     out = tmp_path / "peer.json"
     peer = _peer(out, 1.5, [{"at": 0.5, "pose": [0.0, 0.0, 0.64, 0.0, 0.0, 0.0, 1.0]}])
     try:
-        run = _run_with_bridge(REPO / "deployments" / "paper_pid.toml", 3.0)
+        run = _run_with_bridge(PAPER_DEPLOYMENT, 3.0)
     finally:
         _, err = peer.communicate(timeout=120)
     assert peer.returncode == 0, err.decode(errors="replace")[-3000:]
@@ -243,7 +244,7 @@ def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
     result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid_distributed.toml"),
                                  "--group", "nope", "--duration", "1"])  # fmt: skip
     assert result.exit_code != 0 and "no group 'nope'" in result.output
-    result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid.toml"),
+    result = runner.invoke(app, ["node", str(PAPER_DEPLOYMENT),
                                  "--group", "loop", "--duration", "1"])  # fmt: skip
     assert result.exit_code != 0 and "no [distributed] section" in result.output
 

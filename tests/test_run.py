@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from rehabpm.cli import app
 from rehabpm.run import load_deployment, run_deployment
+from tests_paths import PAPER_PID
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_PID = REPO / "deployments" / "paper_pid.toml"
 runner = CliRunner()
 
 # Fields that depend on the machine's speed, not on the run's values.

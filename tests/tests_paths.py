@@ -2,5 +2,7 @@
 
 from pathlib import Path
 
+from rehabpm.paths import PAPER_DEPLOYMENT
+
 REPO = Path(__file__).resolve().parents[1]
-PAPER_PID = REPO / "deployments" / "paper_pid.toml"
+PAPER_PID = PAPER_DEPLOYMENT
