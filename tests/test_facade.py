@@ -43,6 +43,8 @@ def test_a_summary_reads_back_from_its_json(tmp_path):
     assert summary.tracking.rms_error_m.shape == (4,)
     assert np.all(summary.tracking.max_abs_error_m >= summary.tracking.rms_error_m)
     assert summary.safety.final_mode is rehabpm.SafetyMode.RUN
+    assert summary.safety_events == summary.safety.events == ()
+    assert not summary.faulted
     assert summary.twin_final.dac_volts.shape == (4,)
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored == json.loads(json.dumps(summary.to_dict()))

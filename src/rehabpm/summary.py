@@ -320,6 +320,11 @@ class RunSummary:
     def faulted(self) -> bool:
         return self.status is RunStatus.FAULT
 
+    @property
+    def safety_events(self) -> tuple[SafetyEventRecord, ...]:
+        """What the safety layer reported, in order (``safety.events``)."""
+        return self.safety.events
+
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any]) -> RunSummary:
         """Read a summary written by :meth:`to_dict` (``summary.json``)."""
