@@ -46,9 +46,6 @@ __all__ = [
     "plan_run",
 ]
 
-DEFAULT_ROS2_RATE_HZ = 50.0
-"""How often the bridge publishes the state, Hz (``Ros2Options.rate_hz``)."""
-
 
 def network_options(
     *,
@@ -68,15 +65,16 @@ def attachments_for(
     deployment: Deployment,
     *,
     ros2: bool = False,
-    ros2_rate_hz: float = DEFAULT_ROS2_RATE_HZ,
+    ros2_rate_hz: float | None = None,
     network: NetworkOptions | None = None,
 ) -> list[Attachment]:
     """What joins a run of ``deployment`` from outside the loop.
 
-    ``ros2``: the ROS 2 bridge, publishing at ``ros2_rate_hz`` on ``network``
-    (default: loopback only). The network is checked (its DDS domain) before
-    the bridge is made: the bridge holds shared memory from then on, which
-    :func:`~rehabpm.run.run_deployment` releases however the run ends.
+    ``ros2``: the ROS 2 bridge, publishing at ``ros2_rate_hz`` (default:
+    ``Ros2Options``'s) on ``network`` (default: loopback only). The network is
+    checked (its DDS domain) before the bridge is made: the bridge holds shared
+    memory from then on, which :func:`~rehabpm.run.run_deployment` releases
+    however the run ends.
 
     Raises ``NetworkError`` (a ``ValueError``) on a domain out of range and
     ``ValueError`` on a bad rate.
@@ -88,7 +86,8 @@ def attachments_for(
 
         network = network or NetworkOptions()
         network.resolved_domain()
-        options = Ros2Options(rate_hz=ros2_rate_hz, network=network)
+        rate = {} if ros2_rate_hz is None else {"rate_hz": ros2_rate_hz}
+        options = Ros2Options(network=network, **rate)
         attachments.append(Ros2Bridge(deployment, robot_of(deployment), options))
     return attachments
 
@@ -108,7 +107,7 @@ def plan_run(
     *,
     realtime: bool | None = None,
     ros2: bool = False,
-    ros2_rate_hz: float = DEFAULT_ROS2_RATE_HZ,
+    ros2_rate_hz: float | None = None,
     network: NetworkOptions | None = None,
 ) -> RunPlan:
     """Load ``path`` (unless it is loaded already) and decide how it runs.

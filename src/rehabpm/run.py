@@ -297,7 +297,7 @@ def run_deployment(
         deployment, result, tracking, twin,
         safety=SafetySummary(
             homing.method,
-            tuple(SafetyEventRecord.from_dict(e) for e in safety_log.to_dict()),
+            tuple(SafetyEventRecord.of(e) for e in safety_log.events),
             final_safety_mode(graph),
         ),
         recording=recorded, attachments=attached,

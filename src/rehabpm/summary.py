@@ -26,7 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode, event_header
+from rehabpm.components.safety_events import (
+    FaultCode,
+    Reaction,
+    SafetyEvent,
+    SafetyMode,
+    event_header,
+)
 from rehabpm.rt import ExecutorKind, FaultKind, RunStatus
 
 __all__ = [
@@ -212,6 +218,14 @@ class SafetyEventRecord:
     message: str
     monotonic_ns: int | None = None
     flight_recorder_rows: int = 0
+
+    @classmethod
+    def of(cls, event: SafetyEvent) -> SafetyEventRecord:
+        """The record of an event of the run's safety log."""
+        return cls(
+            event.time_s, event.code, event.reaction, event.message, event.monotonic_ns,
+            int(event.flight_recorder.shape[0]),
+        )  # fmt: skip
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any]) -> SafetyEventRecord:

@@ -100,13 +100,17 @@ class Physics:
     def unlock(self, axis: int) -> None:
         self.data.eq_active[self.brake_eq[axis]] = 0
 
-    def lock_forces(self, locked: np.ndarray) -> np.ndarray:
+    def lock_forces(self, locked: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Force each active brake lock applies to its joint, N (0 where unlocked).
 
         A joint equality's row is ``q - q_lock``; its generalised force is the
-        row's force itself.
+        row's force itself. ``out`` (``(4,)``) is filled instead of a new array:
+        the brakes' slip check calls this every physics step.
         """
-        out = np.zeros(N_AXES)
+        if out is None:
+            out = np.zeros(N_AXES)
+        else:
+            out[:] = 0.0
         row = self.first_brake_row
         efc_force = self.data.efc_force
         for k in range(N_AXES):

@@ -199,6 +199,7 @@ class Twin:
         self._loop = _LoopConstants.of(robot, self._physics)
         self._engaged = np.ones(N_AXES, dtype=bool)
         self._locked = np.zeros(N_AXES, dtype=bool)
+        self._lock_forces_n = np.zeros(N_AXES)  # filled by the slip check, every step
         self._relock_armed = np.zeros(N_AXES, dtype=bool)
         self._any_engaged = True
         self._n_locked = 0
@@ -345,7 +346,7 @@ class Twin:
             for k in range(N_AXES):
                 self._friction_n_now(k, self._friction_n[k] + c.holding_n[k])
         if self._n_locked:
-            forces = self._physics.lock_forces(self._locked)
+            forces = self._physics.lock_forces(self._locked, out=self._lock_forces_n)
             for k in range(N_AXES):
                 if not self._locked[k]:
                     continue

@@ -315,7 +315,7 @@ def power_loss(_: Path) -> Outcome:
     # Restart: motion must be refused until homing.
     exc, probe, _ = attempt(twin=twin, homing=homing, duration_s=0.5)
     seen = None if exc is None else Refusal.of(exc, probe.graph)
-    refused = seen is not None and NOT_HOMED.matches(seen, exc)
+    refused = seen is not None and NOT_HOMED.matches(seen)
     out.refusal = seen
     out.measured.update(restart_refused_not_homed=refused, homed_after=homing.homed)
     out.limits["restart_refusal"] = NOT_HOMED.to_dict()

@@ -120,8 +120,8 @@ class Refusal:
             key, problem = tuple(first["loc"]), first["type"]
         return cls(type(exc), stage, component, key, problem)
 
-    def matches(self, seen: Refusal, exc: Exception) -> bool:
-        """Whether ``seen`` (raised as ``exc``) is this expected refusal."""
+    def matches(self, seen: Refusal) -> bool:
+        """Whether ``seen`` is this expected refusal."""
         return (
             issubclass(seen.error, self.error)
             and seen.stage is self.stage
@@ -400,7 +400,7 @@ def refused_outcome(
     seen = None if exc is None else Refusal.of(exc, graph)
     passed = (
         seen is not None
-        and expect.matches(seen, exc)
+        and expect.matches(seen)
         and brakes
         and all(v == 0 for v in dac)
         and not end["amplifier_enabled"]
