@@ -100,24 +100,26 @@ class Physics:
     def unlock(self, axis: int) -> None:
         self.data.eq_active[self.brake_eq[axis]] = 0
 
-    def lock_forces(self, locked: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def lock_forces(
+        self, locked: np.ndarray, out: list[float] | None = None
+    ) -> np.ndarray | list[float]:
         """Force each active brake lock applies to its joint, N (0 where unlocked).
 
         A joint equality's row is ``q - q_lock``; its generalised force is the
-        row's force itself. ``out`` (``(4,)``) is filled instead of a new array:
-        the brakes' slip check calls this every physics step.
+        row's force itself. ``out``, a list of 4 floats, is filled and returned
+        instead of a new array: the brakes' slip check calls this every physics
+        step, where plain floats cost less than numpy's per-item access.
         """
-        if out is None:
-            out = np.zeros(N_AXES)
-        else:
-            out[:] = 0.0
+        values = [0.0] * N_AXES if out is None else out
         row = self.first_brake_row
         efc_force = self.data.efc_force
         for k in range(N_AXES):
             if locked[k]:
-                out[k] = efc_force[row]
+                values[k] = float(efc_force[row])
                 row += 1
-        return out
+            else:
+                values[k] = 0.0
+        return np.array(values) if out is None else values
 
     def friction_forces(self) -> np.ndarray:
         """Dry-friction (``frictionloss``) force on each slide, N."""

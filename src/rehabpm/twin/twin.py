@@ -199,7 +199,7 @@ class Twin:
         self._loop = _LoopConstants.of(robot, self._physics)
         self._engaged = np.ones(N_AXES, dtype=bool)
         self._locked = np.zeros(N_AXES, dtype=bool)
-        self._lock_forces_n = np.zeros(N_AXES)  # filled by the slip check, every step
+        self._lock_forces_n = [0.0] * N_AXES  # filled by the slip check, every step
         self._relock_armed = np.zeros(N_AXES, dtype=bool)
         self._any_engaged = True
         self._n_locked = 0
