@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rehabpm.rt import Component, ConnectionSpec, Freshness, Graph, GraphError, PortSpec
-from rehabpm.rt.ports import BufferConnection, LatestConnection
+from rehabpm.rt.ports import BufferConnection, LatestConnection, OutputPort
 
 NO_DATA, OLD, NEW = Freshness.NO_DATA, Freshness.OLD, Freshness.NEW
 
@@ -388,3 +388,35 @@ def test_loop_is_reported_when_a_downstream_component_is_declared_first() -> Non
 def test_duplicate_source_names_raise_graph_error() -> None:
     with pytest.raises(GraphError, match="component name 'src' is used more than once"):
         Graph([Source("src"), Source("src")], [])
+
+
+def test_fast_writes_keep_the_port_checks() -> None:
+    """Lists and float64 arrays take the port's fast path; every other value is still checked."""
+    out = Source("src").output("y")
+    out.write([1.0, 2])  # a list of numbers into a float port
+    assert out.value.tolist() == [1.0, 2.0] and out.value.dtype == np.float64
+    out.write(np.array([3, 4]))  # an int array: cast (same kind), as before
+    assert out.value.tolist() == [3.0, 4.0]
+    with pytest.raises(ValueError):
+        out.write([1.0, 2.0, 3.0])  # wrong shape, list
+    with pytest.raises(ValueError):
+        out.write(np.zeros(3))  # wrong shape, array
+    assert out.sequence == 2  # refused writes are not samples
+    counter = OutputPort(PortSpec("n", (2,), "int64"), "src")
+    with pytest.raises(TypeError):
+        counter.write([1.5, 2.5])  # a float into an int port is refused
+    with pytest.raises(TypeError):
+        counter.write(np.array([1.5, 2.5]))
+
+
+def test_a_reader_returns_what_read_returns() -> None:
+    g = chain()
+    sink = g.by_name["sink"]
+    read_x, read_aux = sink.input("x").reader(), sink.input("aux").reader()
+    assert read_aux() == (NO_DATA, sink.input("aux").read()[1])
+    fresh, _ = read_x()
+    assert fresh is NO_DATA
+    g.by_name["gain"].output("y").write([2.0, 3.0])
+    fresh, value = read_x()
+    assert (fresh, value.tolist()) == (NEW, [2.0, 3.0])
+    assert sink.input("x").read()[0] is OLD  # the same connection: seen once

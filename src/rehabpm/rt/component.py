@@ -45,6 +45,11 @@ class ComponentState(Enum):
     EXCEPTION = "Exception"
 
 
+_RUNNING = ComponentState.RUNNING
+_RUNTIME_ERROR = ComponentState.RUNTIME_ERROR
+"""Module constants for :meth:`Component.update`, called every cycle."""
+
+
 class ComponentError(ValueError):
     """A component was misdeclared, misconfigured or asked for an impossible transition.
 
@@ -176,7 +181,7 @@ class Component:
     def update(self) -> None:
         """One cycle: ``update_hook`` (Running) or ``error_hook`` (RunTimeError)."""
         state = self.state
-        if state is ComponentState.RUNNING:
+        if state is _RUNNING:
             try:
                 self.update_hook()
             except Exception as exc:
@@ -186,7 +191,7 @@ class Component:
                     self.exception_hook()
                 finally:
                     raise
-        elif state is ComponentState.RUNTIME_ERROR:
+        elif state is _RUNTIME_ERROR:
             self.error_hook()
 
     def error(self, reason: str = "") -> None:

@@ -180,7 +180,10 @@ class Executor:
         }
         self._trace_ports = [(self._trace[n], self._port(n)) for n in self.trace_names]
         self._trace_time = np.zeros(n_cycles)
+        self._trace_rows = n_cycles
         self._traced_rows = 0
+        # Bound once: the cycle calls each component's update with no lookups.
+        self._updates = [component.update for component in order]
         self._fault = None
         self._fault_kind = None
         self._fault_component = None
@@ -231,25 +234,28 @@ class Executor:
 
     def _cycle(self, row: int) -> bool:
         """One cycle of the components; ``False`` on a fault (the components are stopped)."""
-        stats = self.statistics
-        component_ns = stats.component_ns[row]
+        component_ns = self.statistics.component_ns[row]
         clock = time.perf_counter_ns
-        start = clock()
-        for i, component in enumerate(self.graph.order):
-            t0 = clock()
-            try:
-                component.update()
-            except Exception as exc:  # the component is in Exception; fault handling
-                self._fault = f"{component.name}: {type(exc).__name__}: {exc}"
-                self._fault_kind = FaultKind.COMPONENT
-                self._fault_component = component.name
-                self._shutdown()
-                return False
-            component_ns[i] = clock() - t0
-        self._compute_ns = clock() - start
+        i = 0
+        start = t0 = clock()
+        try:
+            for update in self._updates:
+                update()
+                t1 = clock()
+                component_ns[i] = t1 - t0
+                t0 = t1
+                i += 1
+        except Exception as exc:  # the component is in Exception; fault handling
+            component = self.graph.order[i]
+            self._fault = f"{component.name}: {type(exc).__name__}: {exc}"
+            self._fault_kind = FaultKind.COMPONENT
+            self._fault_component = component.name
+            self._shutdown()
+            return False
+        self._compute_ns = t0 - start
         # Traced rows are the completed cycles, in order (none for a fault cycle).
         traced = self._traced_rows
-        if traced < self._trace_time.shape[0]:
+        if traced < self._trace_rows:
             self._trace_time[traced] = self.clock.now_s
             for array, port in self._trace_ports:
                 array[traced] = port.value

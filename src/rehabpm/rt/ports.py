@@ -19,6 +19,7 @@ sample returned last time, again).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -71,10 +72,15 @@ class PortSpec:
         return f"{self.name} [{shape} {self.dtype}, {self.unit or '-'}]"
 
 
+_NO_DATA, _OLD, _NEW = Freshness.NO_DATA, Freshness.OLD, Freshness.NEW
+_FLOAT64 = np.dtype(np.float64)
+"""Module constants: read every cycle (an enum's attribute lookup costs more)."""
+
+
 class OutputPort:
     """An output: a preallocated value and a sample counter."""
 
-    __slots__ = ("_connections", "owner", "sequence", "spec", "value")
+    __slots__ = ("_connections", "_real", "owner", "sequence", "spec", "value")
 
     def __init__(self, spec: PortSpec, owner: str) -> None:
         self.spec = spec
@@ -82,13 +88,25 @@ class OutputPort:
         self.value = np.zeros(spec.shape, dtype=spec.dtype)
         self.sequence = 0
         self._connections: list[BufferConnection] = []
+        self._real = spec.dtype == "float64"
 
     def write(self, value: object) -> None:
-        """Copy ``value`` (broadcastable to the port's shape) into the port: one new sample."""
-        np.copyto(self.value, value, casting="same_kind")
+        """Copy ``value`` (broadcastable to the port's shape) into the port: one new sample.
+
+        Numbers of a wider kind than the port's (a float into an int port) raise
+        ``TypeError``; a value of the wrong shape raises ``ValueError``.
+        """
+        kind = type(value)
+        if self._real and (kind is list or (kind is np.ndarray and value.dtype is _FLOAT64)):
+            # Every cycle: a slice store costs half of np.copyto, and a list of
+            # numbers or an array of float64 fits a float port as it is.
+            self.value[...] = value
+        else:
+            np.copyto(self.value, value, casting="same_kind")
         self.sequence += 1
-        for connection in self._connections:
-            connection.push(self.value)
+        if self._connections:
+            for connection in self._connections:
+                connection.push(self.value)
 
     @property
     def full_name(self) -> str:
@@ -106,12 +124,12 @@ class LatestConnection:
         self._seen = 0
 
     def read(self) -> tuple[Freshness, np.ndarray]:
-        seq = self.source.sequence
-        if seq == 0:
-            return Freshness.NO_DATA, self.source.value
-        fresh = Freshness.NEW if seq != self._seen else Freshness.OLD
+        source = self.source
+        seq = source.sequence
+        if seq == self._seen:
+            return (_OLD if seq else _NO_DATA), source.value
         self._seen = seq
-        return fresh, self.source.value
+        return _NEW, source.value
 
     @property
     def dropped(self) -> int:
@@ -151,8 +169,8 @@ class BufferConnection:
             self._last[...] = self._ring[self._head]
             self._head = (self._head + 1) % self.size
             self._count -= 1
-            return Freshness.NEW, self._last
-        return (Freshness.OLD if self._written else Freshness.NO_DATA), self._last
+            return _NEW, self._last
+        return (_OLD if self._written else _NO_DATA), self._last
 
     @property
     def pending(self) -> int:
@@ -173,8 +191,21 @@ class InputPort:
     def read(self) -> tuple[Freshness, np.ndarray]:
         """``(freshness, value)``; the value is read-only by convention (copy to keep it)."""
         if self.connection is None:
-            return Freshness.NO_DATA, self._empty
+            return _NO_DATA, self._empty
         return self.connection.read()
+
+    def reader(self) -> Callable[[], tuple[Freshness, np.ndarray]]:
+        """The function :meth:`read` calls: the connection's ``read``, or one returning no data.
+
+        For a component's cycle (one call instead of two); take it once the graph
+        is built, e.g. in ``configure_hook``.
+        """
+        if self.connection is None:
+            return self._unconnected
+        return self.connection.read
+
+    def _unconnected(self) -> tuple[Freshness, np.ndarray]:
+        return _NO_DATA, self._empty
 
     @property
     def full_name(self) -> str:
