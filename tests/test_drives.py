@@ -6,11 +6,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rehabpm.robot import Amplifier, Robot
 from rehabpm.twin.drives import (
     ElectricalModel,
+    EnabledDrives,
     bridge_voltage,
+    bridge_voltage_one,
     joint_force_per_amp,
     simulate_free_motor,
 )
@@ -227,3 +231,26 @@ def test_joint_force_per_amp(paper) -> None:
     np.testing.assert_allclose(force, 0.9 * G * 0.0302, rtol=1e-12)
     assert force[0] == pytest.approx(17.0777, rel=1e-5)
     assert force[3] == pytest.approx(148.0067, rel=1e-5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    current=st.lists(st.floats(-10.0, 10.0), min_size=4, max_size=4),
+    dac=st.lists(st.floats(-12.0, 12.0), min_size=4, max_size=4),
+    speed=st.lists(st.floats(-0.5, 0.5), min_size=4, max_size=4),
+)
+def test_enabled_drives_step_is_the_one_axis_equations_bit_for_bit(current, dac, speed) -> None:
+    robot = Robot.paper()
+    drives = EnabledDrives.of(robot.drives, robot.amplifier, 1e-3)
+    model = ElectricalModel.for_step(robot.drives.motor, 1e-3)
+    per_amp = joint_force_per_amp(robot.drives)
+    expected_i, expected_f = [], []
+    for k in range(4):
+        u = bridge_voltage_one(dac[k], robot.amplifier)
+        w = speed[k] * float(robot.drives.motor_rad_per_m[k])
+        i = model.step_one(current[k], u, w, robot.amplifier.current_limit_a)
+        expected_i.append(i)
+        expected_f.append(i * float(per_amp[k]))
+    got_i, got_f = list(current), [0.0] * 4
+    drives.step(got_i, dac, speed, got_f)
+    assert got_i == expected_i and got_f == expected_f

@@ -89,16 +89,21 @@ class SimulatedDac:
         cards = self._twin.robot.cards
         bits = cards.dac_bits
         lo, hi = cards.dac_range_v
-        if len(volts) != N_AXES or np.ndim(volts) != 1:
-            raise CardError(f"dac.write: expected {N_AXES} channels, got shape {np.shape(volts)}")
-        codes = []
+        values = volts.tolist() if isinstance(volts, np.ndarray) else volts
+        if len(values) != N_AXES:
+            raise _channel_error(volts)
+        codes = [0] * N_AXES
+        isfinite = math.isfinite
         for channel in range(N_AXES):
-            v = float(volts[channel])
-            if not math.isfinite(v):
+            try:
+                v = float(values[channel])
+            except TypeError:  # a nested sequence: not one value per channel
+                raise _channel_error(volts) from None
+            if not isfinite(v):
                 # Never output a value that was not meant: go to 0 V, then refuse.
                 self._set([dac_code_one(0.0, bits, lo, hi)] * N_AXES)
                 raise CardError(f"analog output: channel {channel} value {v} is not finite")
-            codes.append(dac_code_one(v, bits, lo, hi))
+            codes[channel] = dac_code_one(v, bits, lo, hi)
         self._set(codes)
         return np.array(codes, dtype=np.int32)
 
@@ -106,9 +111,10 @@ class SimulatedDac:
         # Plain lists: written every control cycle; arrays are made on reading.
         cards = self._twin.robot.cards
         lo, hi = cards.dac_range_v
+        bits = cards.dac_bits
         board = self._twin._board
         board.codes_list = codes
-        board.volts_list = [dac_volts_one(c, cards.dac_bits, lo, hi) for c in codes]
+        board.volts_list = [dac_volts_one(c, bits, lo, hi) for c in codes]
 
     def read_back(self) -> np.ndarray:
         stuck = self._twin.faults.dac_stuck_volts
@@ -149,7 +155,8 @@ class SimulatedDigitalIO:
 
     def read(self) -> DigitalInputs:
         board = self._twin._board
-        return DigitalInputs(emergency_stop=board.emergency_stop, watchdog_ok=board.relay_ok)
+        # Read every cycle; the four possible answers are made once (they are immutable).
+        return _INPUTS[board.emergency_stop, board.relay_ok]
 
     def outputs(self) -> DigitalOutputs:
         board = self._twin._board
@@ -160,6 +167,13 @@ class SimulatedDigitalIO:
         )
 
 
+_INPUTS = {
+    (stop, relay): DigitalInputs(emergency_stop=stop, watchdog_ok=relay)
+    for stop in (False, True)
+    for relay in (False, True)
+}
+
+
 class SimulatedCurrentSense:
     """The bridges' current-sense outputs (DRV8701 SO), as an analog input card reads them, A."""
 
@@ -168,6 +182,10 @@ class SimulatedCurrentSense:
 
     def read(self) -> np.ndarray:
         return np.array(self._twin._current)
+
+
+def _channel_error(volts: object) -> CardError:
+    return CardError(f"dac.write: expected {N_AXES} channels, got shape {np.shape(volts)}")
 
 
 def _channels(values: object, what: str, *, integer: bool = False) -> np.ndarray:

@@ -37,6 +37,7 @@ from rehabpm.robot import Amplifier, Drives, Motor
 
 __all__ = [
     "ElectricalModel",
+    "EnabledDrives",
     "FreeMotorResult",
     "bridge_voltage",
     "bridge_voltage_one",
@@ -100,6 +101,54 @@ class ElectricalModel:
             current_a[k] = self.step_one(
                 float(current_a[k]), float(voltage_v[k]), float(speed_rad_s[k]), limit_a
             )
+
+
+@dataclass(frozen=True)
+class EnabledDrives:
+    """The four drives with their bridges enabled, stepped together: the twin's inner loop.
+
+    :meth:`step` is :func:`bridge_voltage_one` then :meth:`ElectricalModel.step_one`
+    for each axis, the same arithmetic in the same order (tests/test_drives.py checks
+    it bit for bit), written out in one loop: at 1 kHz the eight calls per step
+    cost more than the arithmetic.
+    """
+
+    volts_per_dac_v: float
+    """``V_supply / v_full``: bridge volts per DAC volt below saturation."""
+    supply_v: float
+    electrical: ElectricalModel
+    limit_a: float
+    motor_rad_per_m: tuple[float, ...]
+    force_per_amp: tuple[float, ...]
+
+    @classmethod
+    def of(cls, drives: Drives, amplifier: Amplifier, step_s: float) -> EnabledDrives:
+        return cls(
+            volts_per_dac_v=amplifier.supply_voltage_v / amplifier.full_duty_input_v,
+            supply_v=amplifier.supply_voltage_v,
+            electrical=ElectricalModel.for_step(drives.motor, step_s),
+            limit_a=amplifier.current_limit_a,
+            motor_rad_per_m=tuple(float(g) for g in drives.motor_rad_per_m),
+            force_per_amp=tuple(float(f) for f in joint_force_per_amp(drives)),
+        )
+
+    def step(
+        self, current_a: list[float], dac_v: list[float], joint_speed_m_s: list[float],
+        force_n: list[float],
+    ) -> None:  # fmt: skip
+        """Advance ``current_a`` in place over one step; the joint forces into ``force_n``."""
+        gain, supply, limit = self.volts_per_dac_v, self.supply_v, self.limit_a
+        e = self.electrical
+        ke, R, decay = e.back_emf_v_s_per_rad, e.resistance_ohm, e.decay
+        G, per_amp = self.motor_rad_per_m, self.force_per_amp
+        for k in range(len(current_a)):
+            u = dac_v[k] * gain
+            u = supply if u > supply else -supply if u < -supply else u
+            steady = (u - ke * (joint_speed_m_s[k] * G[k])) / R
+            i = steady + (current_a[k] - steady) * decay
+            i = limit if i > limit else -limit if i < -limit else i
+            current_a[k] = i
+            force_n[k] = i * per_amp[k]
 
 
 def joint_force_per_amp(drives: Drives) -> np.ndarray:

@@ -43,11 +43,18 @@ from rehabpm.twin.cards import (
     SimulatedDigitalIO,
     SimulatedEncoder,
 )
-from rehabpm.twin.drives import ElectricalModel, bridge_voltage_one, joint_force_per_amp
+from rehabpm.twin.drives import (
+    ElectricalModel,
+    EnabledDrives,
+    bridge_voltage_one,
+    joint_force_per_amp,
+)
 from rehabpm.twin.faults import TwinFaults
 from rehabpm.twin.physics import N_AXES, N_UPS, Physics
 
 __all__ = ["Twin", "TwinOptions", "TwinState"]
+
+_NOTHING_FROZEN = [None] * N_AXES
 
 STICK_SPEED_M_S = 1e-4
 """A slipping brake locks again once its joint is slower than this."""
@@ -188,10 +195,15 @@ class Twin:
         self._physics = Physics.from_mjcf(self.mjcf)
         drives = robot.drives
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
-        self._electrical = ElectricalModel.for_step(drives.motor, self.options.physics_step_s)
+        step_s = self.options.physics_step_s
+        self._electrical = ElectricalModel.for_step(drives.motor, step_s)
+        self._enabled_drives = EnabledDrives.of(drives, robot.amplifier, step_s)
+        self._speeds = [0.0] * N_AXES  # scratch of the step loop
+        self._forces = [0.0] * N_AXES
         counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
         self._counts_per_m_list = counts_per_m.tolist()
         self._index_angle = robot.cards.index_angle_rad.tolist()
+        self._count_modulus = wrap_count_one(-1, robot.cards.counter_bits) + 1
         self._friction_n = self._physics.default_frictionloss.copy()
         # State of the step loop as plain floats and ints: per-call numpy
         # overhead on 4-element arrays exceeds the arithmetic (benchmarks/bench_twin.py).
@@ -260,6 +272,7 @@ class Twin:
         qvel = d.qvel
         ctrl = d.ctrl
         q_before = self._q_list()
+        drives, speeds, forces = self._enabled_drives, self._speeds, self._forces
         drive_off = False
         for _ in range(n):
             if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
@@ -287,12 +300,12 @@ class Twin:
                     ctrl[c.actuators[k]] = current[k] * c.force_per_amp[k]
                 drive_off = False
             elif enabled:
+                dofs, actuators = c.dofs, c.actuators
                 for k in range(N_AXES):
-                    u = bridge_voltage_one(volts[k], c.amplifier)
-                    w = qvel[c.dofs[k]] * c.motor_rad_per_m[k]
-                    i = electrical.step_one(current[k], u, w, c.current_limit_a)
-                    current[k] = i
-                    ctrl[c.actuators[k]] = i * c.force_per_amp[k]
+                    speeds[k] = qvel[dofs[k]]
+                drives.step(current, volts, speeds, forces)
+                for k in range(N_AXES):
+                    ctrl[actuators[k]] = forces[k]
                 drive_off = False
             elif not drive_off:
                 # Bridge open: no current can flow.
@@ -377,22 +390,20 @@ class Twin:
         faults = self.faults
         if faults.encoder_dead:
             raise CardError("encoder card: no response (injected fault)")
-        qpos = self._physics.data.qpos
-        slots = self._loop.qpos
+        q = self._q_list()
         offset = self._board.count_offset
         q0, per_m, floor = self._q0_list, self._counts_per_m_list, math.floor
         # Inline _raw_count: this runs every control cycle.
-        counts = [
-            floor((qpos[slots[k]] - q0[k]) * per_m[k] + 0.5) + offset[k] for k in range(N_AXES)
-        ]
-        for k, frozen in enumerate(faults.frozen_counts):
-            if frozen is not None:
-                counts[k] = frozen
+        counts = [floor((q[k] - q0[k]) * per_m[k] + 0.5) + offset[k] for k in range(N_AXES)]
+        if faults.frozen_counts != _NOTHING_FROZEN:
+            for k, frozen in enumerate(faults.frozen_counts):
+                if frozen is not None:
+                    counts[k] = frozen
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
             counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]
-        bits = self.robot.cards.counter_bits
-        return np.array([wrap_count_one(n, bits) for n in counts], dtype=np.uint32)
+        modulus = self._count_modulus  # wrap_count_one, inline
+        return np.array([n % modulus for n in counts], dtype=np.uint32)
 
     def _preset_counts(self, counts: np.ndarray) -> None:
         qpos = self._physics.data.qpos
@@ -402,17 +413,20 @@ class Twin:
         ]
 
     def _q_list(self) -> list[float]:
-        qpos = self._physics.data.qpos
+        """The actuated joints as plain floats (numpy scalars make the arithmetic after slow)."""
+        qpos = self._physics.data.qpos.tolist()
         return [qpos[i] for i in self._loop.qpos]
 
     def _latch_index(self, q_before: list[float], q_after: list[float]) -> None:
         """Latch the count at each index pulse crossed (once per motor turn, exact count)."""
         two_pi = 2.0 * math.pi
+        floor = math.floor
+        gains, phases = self._loop.motor_rad_per_m, self._index_angle
         for k in range(N_AXES):
-            g = self._loop.motor_rad_per_m[k]
-            phase = self._index_angle[k]
-            before = math.floor((q_before[k] * g + phase) / two_pi)
-            after = math.floor((q_after[k] * g + phase) / two_pi)
+            g = gains[k]
+            phase = phases[k]
+            before = floor((q_before[k] * g + phase) / two_pi)
+            after = floor((q_after[k] * g + phase) / two_pi)
             if before == after:
                 continue
             # The pulse at the turn boundary crossed last; its count is exact.
@@ -469,10 +483,11 @@ class Twin:
         """
         d = self._physics.data
         c = self._loop
+        qpos, qvel, current = d.qpos, d.qvel, self._current
         for k in range(N_AXES):
-            out[k] = d.qpos[c.qpos[k]]
-            out[4 + k] = d.qvel[c.dofs[k]]
-            out[8 + k] = self._current[k]
+            out[k] = qpos[c.qpos[k]]
+            out[4 + k] = qvel[c.dofs[k]]
+            out[8 + k] = current[k]
 
     def body_transforms(self) -> dict[str, np.ndarray]:
         """Pose ``T_f_body`` ``(4, 4)`` of every moving body now, by name.
