@@ -14,6 +14,7 @@ from rehabpm.kinematics import (
     Status,
     UnreachableError,
     inverse,
+    inverse_one,
     rotation_f_m,
 )
 from strategies import HOME_REGIONS, assert_within, geometry, poses_in_home_region
@@ -139,3 +140,19 @@ def test_float32_and_integer_inputs_take_the_same_path() -> None:
     g = Geometry.paper()
     q = inverse(g, np.array([0.0, 0.7, 0.0, 0.0], dtype=np.float32))
     assert_within(q, inverse(g, (0, 0.7, 0, 0)), 1e-7)
+
+
+@given(pose=poses_in_home_region("paper"))
+def test_inverse_one_is_inverse_on_plain_floats(pose) -> None:
+    g = Geometry.paper()
+    q = inverse_one(g, *(float(v) for v in pose))
+    assert type(q) is list and q == inverse(g, pose).tolist()
+
+
+def test_inverse_one_refuses_what_inverse_refuses() -> None:
+    g = Geometry.paper()
+    x, z, pitch, yaw = g.home_pose.tolist()
+    with pytest.raises(InvalidInputError, match="pitch=nan"):
+        inverse_one(g, x, z, float("nan"), yaw)
+    with pytest.raises(UnreachableError):
+        inverse_one(g, x, z + 5.0, pitch, yaw)

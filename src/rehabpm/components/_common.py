@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from rehabpm.rt import PortSpec
+from rehabpm.rt import Freshness, PortSpec
+
+NO_DATA, NEW = Freshness.NO_DATA, Freshness.NEW
+"""Module constants for the cycle (an enum's attribute lookup costs more)."""
 
 POSE_UNIT = "m,m,rad,rad"
 """Unit of a pose port ``(x, z, pitch, yaw)``."""

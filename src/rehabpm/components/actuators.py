@@ -18,8 +18,8 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import joints_port
-from rehabpm.rt import Component, Freshness, PortSpec
+from rehabpm.components._common import NO_DATA, joints_port
+from rehabpm.rt import Component, PortSpec
 from rehabpm.schema import Positive4
 
 
@@ -48,8 +48,10 @@ class ActuatorCard(Component):
         self._dac = self.resources["dac"]
         self._dio = self.resources["dio"]
         self._u_max = list(self.properties.u_max_v)
+        self._cmd = [0.0] * 4  # scratch: the DAC copies it
         self._in = self.input("u")
         self._enable = self.input("enable")
+        self._read_u, self._read_enable = self._in.reader(), self._enable.reader()
         self._latched_off = False
         self._out = self.output("volts")
         self._safe()
@@ -68,24 +70,28 @@ class ActuatorCard(Component):
         return True
 
     def update_hook(self) -> None:
-        self._watchdog = not self._watchdog
-        self._dio.write(watchdog=self._watchdog)
+        self._watchdog = watchdog = not self._watchdog
+        self._dio.write(watchdog=watchdog)
         if not self._latched_off:
-            fresh, enable = self._enable.read()
-            if fresh is not Freshness.NO_DATA and not enable[0]:
+            fresh, enable = self._read_enable()
+            if fresh is not NO_DATA and not enable[0]:
                 self._latched_off = True  # a safety stop: never re-enabled in this run
                 self._safe()
         if self._latched_off:
             return
-        fresh, u = self._in.read()
-        if fresh is Freshness.NO_DATA:
+        fresh, u = self._read_u()
+        if fresh is NO_DATA:
             return
-        if not all(math.isfinite(x) for x in u.tolist()):
+        u = u.tolist()
+        if not math.isfinite(sum(u)):  # a NaN or inf anywhere (or an absurd value)
             self._dac.write(np.zeros(4))
             self.error("non-finite control action; 0 V written")
             return
-        u_max = self._u_max
-        cmd = [max(-m, min(m, x)) for x, m in zip(u.tolist(), u_max, strict=True)]
+        m = self._u_max
+        cmd = self._cmd
+        for k in range(4):
+            x, limit = u[k], m[k]
+            cmd[k] = limit if x > limit else -limit if x < -limit else x
         self._dac.write(cmd)
         self._out.write(self._dac.read_back())
 

@@ -45,16 +45,17 @@ class EncoderCard(Component):
     def start_hook(self) -> bool:
         self._last = self._encoder.read().tolist()
         self._counts = [0] * 4
+        self._q = [0.0] * 4  # scratch: the port copies it
         return True
 
     def update_hook(self) -> None:
         raw = self._encoder.read().tolist()
         modulus = self._modulus
         half = modulus >> 1
-        counts = self._counts
-        q = [0.0] * 4
+        counts, last, q = self._counts, self._last, self._q
+        q_home, m_per_count = self._q_home, self._m_per_count
         for k in range(4):
-            counts[k] += (raw[k] - self._last[k] + half) % modulus - half
-            q[k] = self._q_home[k] + counts[k] * self._m_per_count[k]
+            counts[k] += (raw[k] - last[k] + half) % modulus - half
+            q[k] = q_home[k] + counts[k] * m_per_count[k]
         self._last = raw
         self._out.write(q)

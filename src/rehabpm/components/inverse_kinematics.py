@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rehabpm.components._common import joints_port, pose_port
-from rehabpm.kinematics import KinematicsError, inverse
+from rehabpm.components._common import NO_DATA, joints_port, pose_port
+from rehabpm.kinematics import KinematicsError, inverse, inverse_one
 from rehabpm.rt import Component, Freshness
 
 
@@ -20,15 +20,17 @@ class InverseKinematics(Component):
     def configure_hook(self) -> bool:
         self._geometry = self.resources["robot"].geometry
         self._in = self.input("pose_ref")
+        self._read = self._in.reader()
         self._out = self.output("q_ref")
         return True
 
     def update_hook(self) -> None:
-        fresh, pose = self._in.read()
-        if fresh is Freshness.NO_DATA:
+        fresh, pose = self._read()
+        if fresh is NO_DATA:
             return
+        x, z, pitch, yaw = pose.tolist()
         try:
-            q = inverse(self._geometry, pose)
+            q = inverse_one(self._geometry, x, z, pitch, yaw)
         except KinematicsError as exc:
             self.error(str(exc))
             return

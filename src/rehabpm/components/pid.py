@@ -22,8 +22,8 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import joints_port
-from rehabpm.rt import Component, Freshness
+from rehabpm.components._common import NO_DATA, joints_port
+from rehabpm.rt import Component
 from rehabpm.schema import Finite4, NonNegative4, Positive4
 
 
@@ -52,6 +52,7 @@ class PassivityPID(Component):
         self._u0 = list(p.initial_output_v)
         self._T = self.resources["clock"].period_s
         self._q, self._v, self._q_ref = self.input("q"), self.input("v"), self.input("q_ref")
+        self._reads = (self._q.reader(), self._v.reader(), self._q_ref.reader())
         self._out = self.output("u")
         self._u = [0.0] * 4
         self._integral = [0.0] * 4
@@ -66,13 +67,16 @@ class PassivityPID(Component):
         self._u = [0.0] * 4
 
     def update_hook(self) -> None:
-        fq, q = self._q.read()
-        fv, v = self._v.read()
-        fr, q_ref = self._q_ref.read()
-        if fq is Freshness.NO_DATA or fv is Freshness.NO_DATA or fr is Freshness.NO_DATA:
+        read_q, read_v, read_q_ref = self._reads
+        fq, q = read_q()
+        fv, v = read_v()
+        fr, q_ref = read_q_ref()
+        if fq is NO_DATA or fv is NO_DATA or fr is NO_DATA:
             return
         q, v, q_ref = q.tolist(), v.tolist(), q_ref.tolist()
-        if not all(math.isfinite(x) for x in (*q, *v, *q_ref)):
+        # One test: a NaN or inf anywhere makes the sum non-finite (as would an
+        # absurd value near 1e308, which is as well refused).
+        if not math.isfinite(sum(q) + sum(v) + sum(q_ref)):
             self._u = [0.0] * 4
             self._out.write(self._u)
             self.error("non-finite input to the PID; output held at 0 V")
@@ -80,10 +84,11 @@ class PassivityPID(Component):
         kp, kd, ki, u_max, T = self._kp, self._kd, self._ki, self._u_max, self._T
         integral = self._integral
         u_out = self._u
+        first = self._first
         for k in range(4):
             e = q[k] - q_ref[k]
             pd = kp[k] * e + kd[k] * v[k]
-            if self._first and ki[k] > 0.0:
+            if first and ki[k] > 0.0:
                 # Bumpless: the integral that makes u equal the initial output.
                 integral[k] = -(pd + self._u0[k]) / ki[k]
             u = -(pd + ki[k] * integral[k])

@@ -40,7 +40,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from rehabpm.components._common import joints_port, pose_port
+from rehabpm.components._common import NEW, NO_DATA, joints_port, pose_port
 from rehabpm.components.safety_events import (
     FLIGHT_COLUMNS,
     LOSES_HOMING,
@@ -53,10 +53,12 @@ from rehabpm.components.safety_events import (
     SafetyMode,
 )
 from rehabpm.hardware.cards import CardError
-from rehabpm.rt import Component, Freshness, PortSpec
+from rehabpm.rt import Component, PortSpec
 from rehabpm.schema import NonNegative, Positive, Positive4
 
 __all__ = ["SafetyMonitor", "SafetyProperties", "safety_mode_of"]
+
+STOPPED = SafetyMode.STOPPED  # read every cycle: a module constant costs less
 
 
 @dataclass(frozen=True)
@@ -197,11 +199,14 @@ class SafetyMonitor(Component):
             * robot.drives.motor.torque_constant_nm_per_a
         ).tolist()
         self._ports = [self.input(n) for n in ("q", "v", "q_ref", "pose_ref", "u")]
+        self._reads = tuple(port.reader() for port in self._ports)
         self._out_ref = self.output("q_ref_safe")
         self._out_enable = self.output("enable")
         self._out_mode = self.output("mode")
-        n = max(round(1.0 / self._clock.period_s), 1)
-        self._flight = np.zeros((n, len(FLIGHT_COLUMNS)))
+        # The flight recorder: the last second of rows, a ring of tuples (a row of
+        # plain floats per cycle costs less than a store into an array row).
+        self._flight_size = max(round(1.0 / self._clock.period_s), 1)
+        self._flight: list[tuple[float, ...]] = []
         return True
 
     def start_hook(self) -> bool:
@@ -241,6 +246,7 @@ class SafetyMonitor(Component):
         self._force = [0.0] * 4
         self._force_decay = math.exp(-self._clock.period_s / self.properties.overload_filter_s)
         self._flight_rows = 0
+        self._flight = []
         self._q_prev: list[float] | None = None
         self._ref_prev: list[float] | None = None
         self._vref_prev: list[float] | None = None
@@ -257,12 +263,13 @@ class SafetyMonitor(Component):
     # -- the cycle ---------------------------------------------------------- #
 
     def update_hook(self) -> None:
-        fq, q = self._ports[0].read()
-        _, v = self._ports[1].read()
-        fr, q_ref = self._ports[2].read()
-        _, pose_ref = self._ports[3].read()
-        _, u = self._ports[4].read()
-        if fq is Freshness.NO_DATA:
+        read_q, read_v, read_q_ref, read_pose_ref, read_u = self._reads
+        fq, q = read_q()
+        _, v = read_v()
+        fr, q_ref = read_q_ref()
+        _, pose_ref = read_pose_ref()
+        _, u = read_u()
+        if fq is NO_DATA:
             return
         q, v, q_ref, pose_ref, u = (
             q.tolist(),
@@ -271,21 +278,23 @@ class SafetyMonitor(Component):
             pose_ref.tolist(),
             u.tolist(),
         )
-        now = self._clock.now_s
-        T = self._clock.period_s
+        clock = self._clock
+        now = clock.now_s
+        T = clock.period_s
         self._record(now, q, v, q_ref, u)
         p = self.properties
+        mode = self.mode
         # Sensors: nothing else can be judged on a measurement that is not a number.
         # A NaN or inf anywhere makes the sum non-finite: one test per cycle.
         if not math.isfinite(sum(q) + sum(v)):
             self._fault(FaultCode.SENSOR_NOT_FINITE, f"measured q {q}, v {v}")
-        elif self.mode is not SafetyMode.STOPPED:
+        elif mode is not STOPPED:
             # Once stopped (drives off, brakes on) the plausibility checks have nothing to judge.
             self._check_measurements(q, v, u, T, p)
-        ref_ok = fr is not Freshness.NO_DATA and math.isfinite(sum(q_ref) + sum(pose_ref))
-        if not ref_ok and fr is not Freshness.NO_DATA:
+        ref_ok = fr is not NO_DATA and math.isfinite(sum(q_ref) + sum(pose_ref))
+        if not ref_ok and fr is not NO_DATA:
             self._fault(FaultCode.REFERENCE_NOT_FINITE, f"reference q_d {q_ref}, pose {pose_ref}")
-        elif ref_ok and fr is Freshness.NEW and now > self._ref_new_t:
+        elif ref_ok and fr is NEW and now > self._ref_new_t:
             # Judge each new reference sample once, over the time since the previous
             # one: a held (not renewed) reference is not a stop of the reference.
             self._check_reference(q_ref, pose_ref, now - self._ref_new_t, p)
@@ -299,7 +308,7 @@ class SafetyMonitor(Component):
         inputs = self._dio.read()
         if inputs.emergency_stop:
             self._fault(FaultCode.EMERGENCY_STOP, "emergency-stop input")
-        if not inputs.watchdog_ok and self.mode is not SafetyMode.STOPPED:
+        if not inputs.watchdog_ok and self.mode is not STOPPED:
             self._fault(FaultCode.DRIVE_POWER_LOST, "watchdog relay open: drives unpowered")
         self._act(q, v, q_ref if ref_ok else None, now, p)
 
@@ -490,17 +499,21 @@ class SafetyMonitor(Component):
     # -- flight recorder ---------------------------------------------------- #
 
     def _record(self, now, q, v, q_ref, u) -> None:
-        n = self._flight.shape[0]
-        self._flight[self._flight_rows % n] = (now, *q, *v, *q_ref, *u)
-        self._flight_rows += 1
+        row = (now, *q, *v, *q_ref, *u)
+        k = self._flight_rows
+        if k < self._flight_size:
+            self._flight.append(row)
+        else:
+            self._flight[k % self._flight_size] = row
+        self._flight_rows = k + 1
 
     def _flight_copy(self) -> np.ndarray:
-        n = self._flight.shape[0]
-        k = self._flight_rows
-        if k < n:
-            return self._flight[:k].copy()
-        start = k % n
-        return np.concatenate([self._flight[start:], self._flight[:start]])
+        """The flight recorder's rows, oldest first, ``(rows, len(FLIGHT_COLUMNS))``."""
+        rows = self._flight
+        if not rows:
+            return np.zeros((0, len(FLIGHT_COLUMNS)))
+        start = self._flight_rows % self._flight_size if len(rows) == self._flight_size else 0
+        return np.array(rows[start:] + rows[:start], dtype=np.float64)
 
     def exception_hook(self) -> None:
         self._out_enable.write([False])

@@ -18,8 +18,8 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import joints_port
-from rehabpm.rt import Component, Freshness
+from rehabpm.components._common import NO_DATA, joints_port
+from rehabpm.rt import Component
 from rehabpm.schema import Positive4
 
 
@@ -46,6 +46,7 @@ class VelocityEstimation(Component):
         self._decay = [d for d, _ in pairs]
         self._gain = [g for _, g in pairs]
         self._in = self.input("q")
+        self._read = self._in.reader()
         self._out = self.output("v")
         return True
 
@@ -55,15 +56,16 @@ class VelocityEstimation(Component):
         return True
 
     def update_hook(self) -> None:
-        fresh, q = self._in.read()
-        if fresh is Freshness.NO_DATA:
+        fresh, q = self._read()
+        if fresh is NO_DATA:
             return
         q = q.tolist()
-        if self._q_prev is None:
-            self._q_prev = q  # first sample: no motion yet, no spike
-        v = self._v
+        q_prev = self._q_prev
+        if q_prev is None:
+            q_prev = q  # first sample: no motion yet, no spike
+        v, decay, gain = self._v, self._decay, self._gain
         for k in range(4):
-            v[k] = self._decay[k] * v[k] + self._gain[k] * (q[k] - self._q_prev[k])
+            v[k] = decay[k] * v[k] + gain[k] * (q[k] - q_prev[k])
         self._q_prev = q
         self._out.write(v)
 

@@ -17,7 +17,7 @@ from rehabpm.kinematics._core import (
     transform_f_m,
 )
 from rehabpm.kinematics.forward import ForwardResult, forward, forward_full
-from rehabpm.kinematics.inverse import InverseResult, inverse
+from rehabpm.kinematics.inverse import InverseResult, inverse, inverse_one
 from rehabpm.kinematics.jacobian import (
     jacobian,
     joint_velocity,
@@ -51,6 +51,7 @@ __all__ = [
     "forward_full",
     "inverse",
     "inverse_full",
+    "inverse_one",
     "jacobian",
     "joint_velocity",
     "limb_frames",

@@ -93,6 +93,24 @@ def _inverse_one(g: Geometry, x: float, z: float, pitch: float, yaw: float) -> l
     return q
 
 
+def inverse_one(geometry: Geometry, x: float, z: float, pitch: float, yaw: float) -> list[float]:
+    """``q`` of one pose given as four plain floats, as a list: the control loop's form.
+
+    The same closed form and checks as :func:`inverse` (without building arrays).
+
+    Raises:
+        InvalidInputError: a value is NaN or infinite.
+        UnreachableError: a prismatic stroke, universal or spherical joint limit is
+            violated; the message says which.
+    """
+    if not math.isfinite(x + z + pitch + yaw):
+        scalar_floats((x, z, pitch, yaw), "inverse: pose", POSE_NAMES)  # raises, naming it
+    q = _inverse_one(geometry, x, z, pitch, yaw)
+    if q is None:
+        raise unreachable_pose_error("inverse", geometry, np.array([x, z, pitch, yaw]))
+    return q
+
+
 def inverse(geometry: Geometry, pose: object) -> np.ndarray | InverseResult:
     """Actuated coordinates ``q = (q13, q23, q33, q42)`` (m) of poses ``(x, z, pitch, yaw)``.
 
