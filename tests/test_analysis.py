@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.interpolate import CubicSpline
 
 from rehabpm import analysis
 from rehabpm.analysis import (
@@ -210,8 +211,8 @@ def test_phase_offset_minimises_the_registration_cost() -> None:
     measured = two_harmonics(T_S - DELAY_S) + rng.normal(0.0, 2e-5, T_S.shape)
     best = phase_offset(T_S, measured, reference) * RATE_HZ  # samples
     knots = np.arange(T_S.size, dtype=float)
-    spline = analysis.CubicSpline(knots, measured)
-    spline_ref = analysis.CubicSpline(knots, reference)
+    spline = CubicSpline(knots, measured)
+    spline_ref = CubicSpline(knots, reference)
     a, b = analysis._overlap(T_S.size, best - 1.0, best + 1.0)
     at_best = analysis._shift_cost(best, spline, spline_ref, a, b)
     for step in (-0.3, -0.01, 0.01, 0.3):

@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.optimize import minimize_scalar
-from scipy.signal import correlate, correlation_lags
 
 from rehabpm.geometry import Geometry
+
+if TYPE_CHECKING:
+    from scipy.interpolate import CubicSpline
 from rehabpm.kinematics import JOINT_NAMES, POSE_NAMES, POSE_UNITS, Status, forward
 
 __all__ = [
@@ -219,6 +220,12 @@ def _shift_cost(
 def _register(x: np.ndarray, x_ref: np.ndarray, max_lag: float) -> float:
     """Shift registration in sample units: the ``s`` (``|s| <= max_lag``) minimising
     :func:`_shift_cost`. See :func:`phase_offset`."""
+    # scipy is imported here, not with the module: a run's summary needs only
+    # tracking_errors, and scipy takes about a second to import.
+    from scipy.interpolate import CubicSpline
+    from scipy.optimize import minimize_scalar
+    from scipy.signal import correlate, correlation_lags
+
     n = x.shape[0]
     xc = x - np.mean(x)
     rc = x_ref - np.mean(x_ref)
