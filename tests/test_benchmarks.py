@@ -54,8 +54,18 @@ def test_twin_benchmark_quick_run(tmp_path: Path) -> None:
 def test_rt_benchmark_quick_run(tmp_path: Path) -> None:
     report = quick_run("bench_rt.py", tmp_path / "rt.json")
     cases = report["cases"]
-    assert cases["cycle"]["compute_us"]["samples"] == 1000
-    assert cases["lockstep"]["status"] == "completed" and cases["lockstep"]["realtime_factor"] > 0
+    (repeat,) = cases["repeats"]
+    assert repeat["reference_us"] > 0
+    for name in ("lockstep", "lockstep_recording"):
+        assert repeat[name]["status"] == "completed" and repeat[name]["cycles"] == 1000
+    recorded = repeat["lockstep_recording"]
+    assert recorded["compute_us"]["samples"] == 1000
+    assert recorded["rows_written"] == 1000 and recorded["rows_dropped"] == 0
+    assert "recorder" in recorded["components_us"]
+    assert set(cases["ratios"]) >= set(cases["targets"]) and set(cases["met"]) == set(
+        cases["targets"]
+    )
+    assert cases["ratios"]["cycle_x"]["median"] > 1.0  # a cycle costs more than the bare step
     assert [c["id"] for c in cases["realtime"]] == [
         "no SCHED_FIFO",
         "SCHED_FIFO 80",
