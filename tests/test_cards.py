@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rehabpm.hardware.cards import CardError, dac_codes, dac_volts, wrap_count_one, wrap_counts
+from rehabpm.hardware.cards import (
+    CardError,
+    dac_code_one,
+    dac_codes,
+    dac_codes_list,
+    dac_volts,
+    dac_volts_one,
+    wrap_count_one,
+    wrap_counts,
+)
 from rehabpm.robot import DAC_RANGES_V
 
 BIPOLAR_5 = (-5.0, 5.0)
@@ -177,3 +186,12 @@ def test_wrap_counts_is_additive_mod_2_32(a: int, b: int) -> None:
 def test_wrap_counts_refuses_counters_wider_than_the_card(bits: int) -> None:
     with pytest.raises(CardError, match="1 to 32 bits"):
         wrap_counts(np.array([-1, 5], dtype=np.int64), bits)
+
+
+@settings(max_examples=200, deadline=None)
+@given(volts=st.lists(st.floats(-20.0, 20.0), min_size=1, max_size=8))
+def test_dac_codes_list_is_the_one_channel_arithmetic_bit_for_bit(volts) -> None:
+    for bits, (lo, hi) in ((12, (-5.0, 5.0)), (16, (0.0, 10.0))):
+        codes, out = dac_codes_list(volts, bits, lo, hi)
+        assert codes == [dac_code_one(v, bits, lo, hi) for v in volts]
+        assert out == [dac_volts_one(c, bits, lo, hi) for c in codes]

@@ -58,7 +58,8 @@ from rehabpm.schema import NonNegative, Positive, Positive4
 
 __all__ = ["SafetyMonitor", "SafetyProperties", "safety_mode_of"]
 
-STOPPED = SafetyMode.STOPPED  # read every cycle: a module constant costs less
+# Read every cycle: module constants cost less than an enum's attribute lookup.
+RUN, STOPPED, NO_REACTION = SafetyMode.RUN, SafetyMode.STOPPED, Reaction.NONE
 
 
 @dataclass(frozen=True)
@@ -455,6 +456,12 @@ class SafetyMonitor(Component):
     def _act(self, q, v, q_ref, now, p) -> None:
         reaction = self.reaction
         mode = self.mode
+        if reaction is NO_REACTION and mode is RUN:
+            # Nothing has happened (every cycle of a good run): follow the reference.
+            if q_ref is not None:
+                self._out_ref.write(q_ref)
+                self._ref_safe = q_ref
+            return
         if reaction is Reaction.IMMEDIATE:
             mode = SafetyMode.STOPPED
         elif reaction is Reaction.CONTROLLED and mode in (

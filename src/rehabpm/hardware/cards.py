@@ -24,6 +24,7 @@ __all__ = [
     "IndexLatch",
     "dac_code_one",
     "dac_codes",
+    "dac_codes_list",
     "dac_volts",
     "dac_volts_one",
     "wrap_count_one",
@@ -153,6 +154,24 @@ def dac_code_one(volts: float, bits: int, lo: float, hi: float) -> int:
 def dac_volts_one(code: int, bits: int, lo: float, hi: float) -> float:
     """The voltage of one code (see :func:`dac_volts`)."""
     return lo + code * ((hi - lo) / (1 << bits))
+
+
+def dac_codes_list(
+    volts: list[float], bits: int, lo: float, hi: float
+) -> tuple[list[int], list[float]]:
+    """Codes and output voltages of finite ``volts``: :func:`dac_code_one` and
+    :func:`dac_volts_one` per channel in one loop (the same arithmetic; tests check it
+    bit for bit), for a card written every cycle."""
+    scale = (1 << bits) / (hi - lo)
+    step = (hi - lo) / (1 << bits)
+    top = (1 << bits) - 1
+    codes, out = [], []
+    for v in volts:
+        code = round((v - lo) * scale)
+        code = 0 if code < 0 else top if code > top else code
+        codes.append(code)
+        out.append(lo + code * step)
+    return codes, out
 
 
 def dac_codes(volts: np.ndarray, *, bits: int, range_v: tuple[float, float]) -> np.ndarray:

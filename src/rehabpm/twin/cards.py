@@ -21,6 +21,7 @@ from rehabpm.hardware.cards import (
     DigitalOutputs,
     IndexLatch,
     dac_code_one,
+    dac_codes_list,
     dac_volts_one,
 )
 from rehabpm.twin.physics import N_AXES
@@ -92,20 +93,19 @@ class SimulatedDac:
         values = volts.tolist() if isinstance(volts, np.ndarray) else volts
         if len(values) != N_AXES:
             raise _channel_error(volts)
-        codes = [0] * N_AXES
-        isfinite = math.isfinite
-        for channel in range(N_AXES):
-            try:
-                v = float(values[channel])
-            except TypeError:  # a nested sequence: not one value per channel
-                raise _channel_error(volts) from None
-            if not isfinite(v):
-                # Never output a value that was not meant: go to 0 V, then refuse.
-                self._set([dac_code_one(0.0, bits, lo, hi)] * N_AXES)
-                raise CardError(f"analog output: channel {channel} value {v} is not finite")
-            codes[channel] = dac_code_one(v, bits, lo, hi)
-        self._set(codes)
-        return np.array(codes, dtype=np.int32)
+        try:
+            floats = [float(v) for v in values]
+        except TypeError:  # a nested sequence: not one value per channel
+            raise _channel_error(volts) from None
+        if not math.isfinite(sum(floats)):
+            for channel, v in enumerate(floats):
+                if not math.isfinite(v):
+                    # Never output a value that was not meant: go to 0 V, then refuse.
+                    self._set([dac_code_one(0.0, bits, lo, hi)] * N_AXES)
+                    raise CardError(f"analog output: channel {channel} value {v} is not finite")
+        board = self._twin._board
+        board.codes_list, board.volts_list = dac_codes_list(floats, bits, lo, hi)
+        return np.array(board.codes_list, dtype=np.int32)
 
     def _set(self, codes: list[int]) -> None:
         # Plain lists: written every control cycle; arrays are made on reading.
