@@ -9,6 +9,7 @@ own table of limits.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -346,3 +347,19 @@ def test_an_event_carries_the_last_second_of_loop_data(tmp_path):
     first = json.loads(recorded[0][1].data)
     assert first["code"] == "EMERGENCY_STOP" and len(first["flight_recorder"]) == 1000
     assert recorded[0][0] == round(events[0]["time_s"] * 1e9)
+
+
+def test_the_campaign_on_two_workers_gives_the_entries_of_one(tmp_path: Path) -> None:
+    """Simulated-clock cases in worker processes: the same entries, in the table's order."""
+    ids = ["self_test_dac", "nan_sensor", "encoder_jump"]
+    pooled = run_campaign(tmp_path / "two", ids=ids, workers=2)
+    serial = run_campaign(tmp_path / "one", ids=ids, workers=1)
+    assert [e["id"] for e in pooled] == [c.id for c in CASES if c.id in ids]
+
+    def comparable(entry: dict) -> dict:
+        return {k: v for k, v in entry.items() if k != "wall_s"}
+
+    assert [comparable(e) for e in pooled] == [comparable(e) for e in serial]
+    assert all(e["passed"] for e in pooled)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        run_campaign(tmp_path / "none", ids=ids, workers=0)

@@ -18,13 +18,15 @@ period, ``DIR/<id>/trace.npz``). ``docs/safety.md`` lists the cases.
 truth) from where it was when the fault was detected, until the end of the
 run; for faults refused before motion it is the motion of the whole run.
 
-- :mod:`.harness`: the probe, one run, the verdicts, :func:`run_case`, :func:`run_campaign`;
+- :mod:`.harness`: the probe, one run, the verdicts, :func:`run_case`;
+- :mod:`.campaign`: :func:`run_campaign`, the simulated-clock cases on every core;
 - :mod:`.cases`: the cases that need more than one injection or a check of their own;
 - :mod:`.table`: :data:`CASES`.
 """
 
 from __future__ import annotations
 
+from rehabpm.experiments.faults.campaign import run_campaign
 from rehabpm.experiments.faults.cases import kill_a_recording_run
 from rehabpm.experiments.faults.harness import (
     Case,
@@ -32,7 +34,6 @@ from rehabpm.experiments.faults.harness import (
     Outcome,
     Refusal,
     Stage,
-    run_campaign,
     run_case,
 )
 from rehabpm.experiments.faults.table import CASES

@@ -13,7 +13,6 @@ its validation error names (:class:`Refusal`). Messages are kept for people.
 from __future__ import annotations
 
 import enum
-import json
 import time
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -43,7 +42,6 @@ __all__ = [
     "injected_outcome",
     "refused",
     "refused_outcome",
-    "run_campaign",
     "run_case",
     "run_paper",
 ]
@@ -188,6 +186,9 @@ class Case:
     run: Callable[[Path], Outcome]
     fast: bool = True
     """Part of the test suite's quick campaign."""
+    wall_clock: bool = False
+    """Judged on the wall clock (the real-time executor, a process's timing): it runs
+    alone, never beside another case (:func:`~.campaign.run_campaign`)."""
 
 
 # --------------------------------------------------------------------------- #
@@ -576,29 +577,3 @@ def run_case(case: Case, folder: Path) -> dict:
         "trace": trace,
         "wall_s": time.perf_counter() - start,
     }  # fmt: skip
-
-
-def run_campaign(
-    out: str | Path,
-    *,
-    only_fast: bool = False,
-    ids: list[str] | None = None,
-    progress: Callable[[str], None] | None = None,
-    cases: Sequence[Case] | None = None,
-) -> list[dict]:
-    """Run the cases (default: :data:`CASES`) and write ``out/faults.json``; returns the entries."""
-    if cases is None:
-        from rehabpm.experiments.faults.table import CASES  # the table imports this module
-
-        cases = CASES
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for case in cases:
-        if (only_fast and not case.fast) or (ids and case.id not in ids):
-            continue
-        if progress is not None:
-            progress(case.id)
-        results.append(run_case(case, out / case.id))
-    (out / "faults.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
-    return results

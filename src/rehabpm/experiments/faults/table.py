@@ -84,12 +84,14 @@ CASES: list[Case] = [
         "one deadline overrun (real-time executor)",
         "logged (>= 1 overrun counted), the run completes",
         cases.overruns(in_a_row=False),
+        wall_clock=True,
     ),
     Case(
         "overruns_in_a_row",
         "a 3 ms compute time every cycle (real-time executor, limit 5)",
         "fault stop (overruns) after 5 overruns in a row, brakes on",
         cases.overruns(in_a_row=True),
+        wall_clock=True,
     ),
     Case(
         "encoder_frozen",
@@ -346,11 +348,13 @@ CASES: list[Case] = [
         "the recording stays readable: >= 1000 messages without a gap",
         cases.killed_recording,
         fast=False,
+        wall_clock=True,
     ),
     Case(
         "disk_full",
         "the disk fills up while recording",
         "the run stops with a fault of the recorder component; brakes on",
         cases.disk_full,
+        wall_clock=True,
     ),
 ]
