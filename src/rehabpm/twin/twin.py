@@ -390,20 +390,23 @@ class Twin:
         faults = self.faults
         if faults.encoder_dead:
             raise CardError("encoder card: no response (injected fault)")
-        q = self._q_list()
+        qpos = self._physics.data.qpos.tolist()  # plain floats (see _q_list)
+        slots = self._loop.qpos
         offset = self._board.count_offset
         q0, per_m, floor = self._q0_list, self._counts_per_m_list, math.floor
-        # Inline _raw_count: this runs every control cycle.
-        counts = [floor((q[k] - q0[k]) * per_m[k] + 0.5) + offset[k] for k in range(N_AXES)]
+        modulus = self._count_modulus  # wrap_count_one, inline
+        # Inline _raw_count and the wrap: this runs every control cycle.
+        counts = [0] * N_AXES
+        for k in range(N_AXES):
+            counts[k] = (floor((qpos[slots[k]] - q0[k]) * per_m[k] + 0.5) + offset[k]) % modulus
         if faults.frozen_counts != _NOTHING_FROZEN:
             for k, frozen in enumerate(faults.frozen_counts):
                 if frozen is not None:
-                    counts[k] = frozen
+                    counts[k] = frozen % modulus
         if self.options.encoder_noise_counts > 0.0:
             noise = self._rng.standard_normal(N_AXES) * self.options.encoder_noise_counts
-            counts = [n + round(e) for n, e in zip(counts, noise.tolist(), strict=True)]
-        modulus = self._count_modulus  # wrap_count_one, inline
-        return np.array([n % modulus for n in counts], dtype=np.uint32)
+            counts = [(n + round(e)) % modulus for n, e in zip(counts, noise.tolist(), strict=True)]
+        return np.array(counts, dtype=np.uint32)
 
     def _preset_counts(self, counts: np.ndarray) -> None:
         qpos = self._physics.data.qpos
