@@ -18,9 +18,12 @@ Each segment is one complete MCAP file, profile ``ros2``: per topic one channel
 message indexes, a summary (schemas, channels, statistics, chunk indexes), a
 ``rosbag2`` metadata record (``serialized_metadata``) and the footer
 (:mod:`rehabpm.recording.segments`). Messages
-are CDR (little endian), byte for byte what ``rclpy`` would publish, because
-they are serialized by the typestore's ``serialize_cdr``. Log time and publish
-time are both the message stamp (nanoseconds, the caller's clock).
+are CDR (little endian), byte for byte what ``rclpy`` would publish: a
+``rosbags`` message is serialized by the typestore's ``serialize_cdr``, and
+the recorder hands over its messages already serialized
+(:class:`~rehabpm.recording.messages.Serialized`, from the fixed layouts of
+:mod:`rehabpm.recording.messages`, which give the same bytes). Log time and
+publish time are both the message stamp (nanoseconds, the caller's clock).
 
 Segments
 --------
@@ -69,7 +72,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
 
-from rehabpm.recording.messages import typestore
+from rehabpm.recording.messages import Serialized, typestore
 from rehabpm.recording.segments import (
     DEFAULT_QOS,
     MESSAGE_ENCODING,
@@ -82,7 +85,20 @@ from rehabpm.recording.segments import (
     offered_qos_yaml,
 )
 
-__all__ = ["Ros2BagWriter"]
+__all__ = ["Ros2BagWriter", "prepare_directory"]
+
+
+def prepare_directory(directory: str | Path) -> Path:
+    """Create ``directory`` for a new bag (and its parents); refuse one that holds a bag.
+
+    Raises ``FileExistsError`` if it already holds ``metadata.yaml`` or ``.mcap`` files,
+    and what ``mkdir`` raises if it cannot be made (e.g. a file is in the way).
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    if (directory / "metadata.yaml").exists() or any(directory.glob("*.mcap")):
+        raise FileExistsError(f"{directory} already holds a bag; not overwriting it")
+    return directory
 
 
 class Ros2BagWriter:
@@ -128,11 +144,7 @@ class Ros2BagWriter:
                 self._schemas[msgtype] = msgdef.encode()
             self._topics[name] = TopicInfo(name, msgtype, qos_yaml, store.hash_rihs01(msgtype))
 
-        self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        existing = sorted(p.name for p in self.directory.glob("*.mcap"))
-        if (self.directory / "metadata.yaml").exists() or existing:
-            raise FileExistsError(f"{self.directory} already holds a bag; not overwriting it")
+        self.directory = prepare_directory(directory)
         self.segment_duration_ns = round(segment_duration_s * 1e9)
         self.flush_interval_ns = round(flush_interval_s * 1e9)
         self._store = store
@@ -150,7 +162,8 @@ class Ros2BagWriter:
         return [f.path for f in self._closed_files]
 
     def write(self, topic: str, stamp_ns: int, message) -> None:
-        """Serialize ``message`` (a ``rosbags`` message of the topic's type) and write it.
+        """Write ``message``: a ``rosbags`` message of the topic's type, serialized here, or a
+        :class:`~rehabpm.recording.messages.Serialized` one of that type, written as it is.
 
         Log time = publish time = ``stamp_ns``. Closes the open segment first when the
         stamp is past its end. Raises ``ValueError`` for an unknown topic, a message of
@@ -183,7 +196,10 @@ class Ros2BagWriter:
                     f"Ros2BagWriter: topic {topic!r}: stamp {stamp_ns} ns is before the open "
                     f"segment's start {first} ns (stamps may only go back within a segment)"
                 )
-        data = bytes(self._store.serialize_cdr(message, info.msgtype))
+        if type(message) is Serialized:
+            data = message.data
+        else:
+            data = bytes(self._store.serialize_cdr(message, info.msgtype))
         if rollover:
             self._close_segment()
             segment = None
@@ -194,6 +210,13 @@ class Ros2BagWriter:
         if stamp_ns - segment.last_flush_ns >= self.flush_interval_ns:
             segment.flush()
             segment.last_flush_ns = stamp_ns
+
+    def write_cdr(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        """Write ``data``, a message of the topic's type already in CDR (encapsulation first),
+        as :meth:`write` does (it is :meth:`write` with a ``Serialized`` message)."""
+        info = self._topics.get(topic)
+        msgtype = info.msgtype if info is not None else ""  # write() refuses the topic
+        self.write(topic, stamp_ns, Serialized(msgtype, bytes(data)))
 
     def flush(self) -> None:
         """Write the open segment's pending chunk to the file (what :func:`recover` salvages)."""
