@@ -15,16 +15,33 @@ share them.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
+import struct
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
-from mcap.writer import Writer as McapWriter
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import LIBRARY_IDENTIFIER
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -39,7 +56,9 @@ from rehabpm.version import __version__
 
 __all__ = [
     "CHUNK_SIZE",
+    "COMPRESSION",
     "DEFAULT_QOS",
+    "MAGIC",
     "MESSAGE_ENCODING",
     "METADATA_VERSION",
     "PROFILE",
@@ -63,6 +82,10 @@ PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 SCHEMA_ENCODING = "ros2msg"
 CHUNK_SIZE = 1 << 20  # bytes; chunks are normally finished earlier, every flush_interval_s
+COMPRESSION = "zstd"  # of the chunks, as rosbag2's MCAP plugin writes them
+MAGIC = b"\x89MCAP0\r\n"  # at the start and the end of an MCAP file
+_MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
+_MESSAGE_INDEX = struct.Struct("<BQHI")  # opcode, length, channel, bytes of (time, offset) pairs
 _LIBRARY = f"rehabpm-{__version__}; {LIBRARY_IDENTIFIER}"
 
 # What rosbag2 (Jazzy) records for a default rclcpp publisher: reliable, volatile;
@@ -174,7 +197,13 @@ class FileInfo:
 
 
 def _qos_dicts(qos_yaml: str) -> list[dict]:
-    return [dict(x) for x in dump_qos_v9(parse_qos(qos_yaml))]
+    return [dict(x) for x in dump_qos_v9(list(_parsed_qos(qos_yaml)))]
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed_qos(qos_yaml: str) -> tuple[Qos, ...]:
+    # Parsed once per text: YAML parsing cost about 3 ms a topic, at every segment's close.
+    return tuple(parse_qos(qos_yaml))
 
 
 def _bag_info(topics: Sequence[TopicInfo], files: Sequence[FileInfo]) -> dict:
@@ -257,67 +286,187 @@ def atomic_write(path: Path, data: bytes) -> None:
 
 
 class SegmentFile:
-    """One MCAP file being written: schemas, channels, messages; closed with footer + fsync."""
+    """One MCAP file being written: schemas, channels, messages; closed with footer + fsync.
+
+    The records written once per file or per chunk (header, schemas, channels,
+    chunk, chunk index, statistics, metadata, summary, footer) are mcap's own
+    record classes. The two written per message are built here with
+    ``struct``, because the mcap writer's ``add_message`` (about 10 µs) cost
+    more than everything else the recorder does per message: the message
+    record (appended to the open chunk) and, per chunk and channel, the message
+    index of ``(log time, offset)`` pairs. Schemas and channels are written
+    before the first chunk; each flush finishes the open chunk and writes it,
+    zstd-compressed, with its message indexes.
+    """
 
     def __init__(self, path: Path, stream: BinaryIO, start_ns: int) -> None:
         self.path = path
         self.stream = stream
-        self.writer = McapWriter(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self.writer.start(profile=PROFILE, library=_LIBRARY)
         self.schema_ids: dict[str, int] = {}
         self.channel_ids: dict[str, int] = {}
         self.sequence: dict[str, int] = {}
         self.info = FileInfo(path.name, start_ns, start_ns)
         self.first_ns = start_ns  # no message of this file is older (Ros2BagWriter.write)
         self.last_flush_ns = start_ns
+        self._offset = 0  # bytes written to the stream
+        self._messages = 0
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._channel_counts: dict[int, int] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk = bytearray()  # the open chunk's records, uncompressed
+        self._chunk_entries: dict[int, list[int]] = {}  # channel: [log time, offset, ...]
+        self._chunk_start_ns = self._chunk_end_ns = 0
+        self._write(MAGIC + _record(Header(PROFILE, _LIBRARY)))
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> None:
         if name not in self.schema_ids:
-            self.schema_ids[name] = self.writer.register_schema(name, encoding, data)
+            schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+            self.schema_ids[name] = schema.id
+            self._schemas.append(schema)
+            self._write(_record(schema))
 
     def add_channel(self, topic: str, schema_name: str, encoding: str, metadata: dict) -> None:
         if topic not in self.channel_ids:
-            self.channel_ids[topic] = self.writer.register_channel(
-                topic, encoding, self.schema_ids[schema_name], dict(metadata)
-            )
+            channel = Channel(
+                id=len(self._channels) + 1, topic=topic, message_encoding=encoding,
+                schema_id=self.schema_ids[schema_name], metadata=dict(metadata),
+            )  # fmt: skip
+            self.channel_ids[topic] = channel.id
+            self._channels.append(channel)
+            self._channel_counts[channel.id] = 0
+            self._write(_record(channel))
             self.info.counts[topic] = 0
             self.sequence[topic] = 0
 
     def add(self, topic: str, stamp_ns: int, data: bytes, publish_ns: int | None = None) -> None:
-        self.writer.add_message(
-            self.channel_ids[topic],
-            log_time=stamp_ns,
-            data=data,
-            publish_time=stamp_ns if publish_ns is None else publish_ns,
-            sequence=self.sequence[topic],
-        )
-        self.sequence[topic] += 1
-        self.info.counts[topic] += 1
-        if self.info.message_count == 1:
-            self.info.start_ns = self.info.end_ns = stamp_ns
-        else:
-            self.info.start_ns = min(self.info.start_ns, stamp_ns)
-            self.info.end_ns = max(self.info.end_ns, stamp_ns)
+        channel = self.channel_ids[topic]
+        sequence = self.sequence[topic]
+        self.sequence[topic] = sequence + 1
+        chunk = self._chunk
+        if not chunk:
+            self._chunk_start_ns = self._chunk_end_ns = stamp_ns
+        elif stamp_ns < self._chunk_start_ns:
+            self._chunk_start_ns = stamp_ns
+        elif stamp_ns > self._chunk_end_ns:
+            self._chunk_end_ns = stamp_ns
+        entries = self._chunk_entries.get(channel)
+        if entries is None:
+            entries = self._chunk_entries[channel] = []
+        entries += (stamp_ns, len(chunk))
+        publish = stamp_ns if publish_ns is None else publish_ns
+        chunk += _MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel, sequence, stamp_ns, publish)
+        chunk += data
+        self._channel_counts[channel] += 1
+        info = self.info
+        info.counts[topic] += 1
+        if self._messages == 0:
+            info.start_ns = info.end_ns = stamp_ns
+        elif stamp_ns < info.start_ns:
+            info.start_ns = stamp_ns
+        elif stamp_ns > info.end_ns:
+            info.end_ns = stamp_ns
+        self._messages += 1
+        if len(chunk) >= CHUNK_SIZE:
+            self._finish_chunk()
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand everything to the OS (no fsync)."""
-        self.writer.flush()
+        self._finish_chunk()
+        self.stream.flush()
 
     def close(self, topics: Sequence[TopicInfo]) -> FileInfo:
         """Summary, ``rosbag2`` metadata record, footer; flush, fsync and close the file."""
-        self.writer.flush()
+        self._finish_chunk()
         own = [
             TopicInfo(t.name, t.msgtype, t.qos_yaml, t.type_hash)
             for t in topics
             if t.name in self.channel_ids
         ]
         serialized = yaml_dump(_bag_info(own, [self.info]))
-        self.writer.add_metadata("rosbag2", {"serialized_metadata": serialized})
-        self.writer.finish()
+        metadata = _record(Metadata(name="rosbag2", metadata={"serialized_metadata": serialized}))
+        metadata_index = MetadataIndex(offset=self._offset, length=len(metadata), name="rosbag2")
+        self._write(metadata + _record(DataEnd(data_section_crc=0)))
+        self._write(self._summary_and_footer([metadata_index]) + MAGIC)
         self.stream.flush()
         os.fsync(self.stream.fileno())
         self.stream.close()
         return self.info
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _write(self, data: bytes) -> None:
+        self.stream.write(data)
+        self._offset += len(data)
+
+    def _finish_chunk(self) -> None:
+        """Write the open chunk (compressed) and its message indexes; start a new chunk."""
+        if not self._chunk_entries:
+            return
+        records = bytes(self._chunk)
+        compressed = zstandard.compress(records)
+        chunk = _record(Chunk(
+            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+            uncompressed_size=len(records), uncompressed_crc=zlib.crc32(records),
+            compression=COMPRESSION, data=compressed,
+        ))  # fmt: skip
+        chunk_start = self._offset
+        indexes = bytearray()
+        offsets = {}
+        for channel in sorted(self._chunk_entries):
+            entries = self._chunk_entries[channel]
+            offsets[channel] = chunk_start + len(chunk) + len(indexes)
+            size = 8 * len(entries)
+            indexes += _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + size, channel, size)
+            indexes += struct.pack(f"<{len(entries)}Q", *entries)
+        self._write(chunk + indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+            chunk_start_offset=chunk_start, chunk_length=len(chunk),
+            message_index_offsets=offsets, message_index_length=len(indexes),
+            compression=COMPRESSION, compressed_size=len(compressed),
+            uncompressed_size=len(records),
+        ))  # fmt: skip
+        self._chunk = bytearray()
+        self._chunk_entries = {}
+
+    def _summary_and_footer(self, metadata_indexes: list[MetadataIndex]) -> bytes:
+        """The summary section (each group with its summary offset) and the footer."""
+        summary_start = self._offset
+        statistics = Statistics(
+            message_count=self._messages, schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0, metadata_count=1,
+            chunk_count=len(self._chunk_indexes),
+            message_start_time=self.info.start_ns if self._messages else 0,
+            message_end_time=self.info.end_ns if self._messages else 0,
+            channel_message_counts={c: n for c, n in self._channel_counts.items() if n},
+        )  # fmt: skip
+        groups = [
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [statistics]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, metadata_indexes),
+        ]
+        summary = bytearray()
+        group_offsets = []
+        for opcode, records in groups:
+            if records:
+                data = b"".join(_record(r) for r in records)
+                group_offsets.append(SummaryOffset(opcode, summary_start + len(summary), len(data)))
+                summary += data
+        offsets_start = summary_start + len(summary)
+        summary += b"".join(_record(o) for o in group_offsets)
+        footer_start = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start)
+        crc = zlib.crc32(footer_start, zlib.crc32(summary))
+        return bytes(summary) + footer_start + struct.pack("<I", crc)
+
+
+def _record(record) -> bytes:
+    """One mcap record (opcode, length, fields) as bytes."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
 
 
 # ------------------------------------------------------------------------------------------
