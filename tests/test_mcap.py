@@ -21,8 +21,15 @@ from ruamel.yaml import YAML  # rosbags' own YAML library: an independent reader
 
 from rehabpm.kinematics import quaternion_from_matrix as quaternion_from_rotation
 from rehabpm.recording.bag import Ros2BagWriter
-from rehabpm.recording.messages import joint_state, pose_stamped, typestore
-from rehabpm.recording.reader import bag_topics, read_bag
+from rehabpm.recording.messages import (
+    Serialized,
+    joint_state,
+    joint_state_layout,
+    pose_stamped,
+    pose_stamped_layout,
+    typestore,
+)
+from rehabpm.recording.reader import bag_topics, read_arrays, read_bag
 from rehabpm.recording.recovery import recover
 from rehabpm.recording.segments import yaml_dump
 
@@ -457,3 +464,79 @@ def test_yaml_strings_read_back_by_a_yaml_library():
         "nested": [{"a": [{"b": 1}, 2]}, [3, [4]]],
     }
     assert YAML(typ="safe").load(yaml_dump(value)) == value
+
+
+def test_serialized_messages_are_written_as_they_are(tmp_path):
+    """``write`` with the fixed-layout bytes gives the file ``write`` with objects gives."""
+    objects, serialized = tmp_path / "a" / "run", tmp_path / "b" / "run"
+    with Ros2BagWriter(objects, TOPICS) as writer:
+        _write_samples(writer, range(1200))
+    joints = joint_state_layout(NAMES, position=True, velocity=True)
+    poses = pose_stamped_layout("base")
+    with Ros2BagWriter(serialized, TOPICS) as writer:
+        for k in range(1200):
+            stamp, position, velocity = _joints(k)
+            (data,) = joints.serialize([stamp], position=[position], velocity=[velocity])
+            writer.write("/joint_states", stamp, Serialized(JS, data))
+            p = _pose(k).pose
+            (data,) = poses.serialize(
+                [stamp], position=[[p.position.x, p.position.y, p.position.z]],
+                orientation=[[p.orientation.x, p.orientation.y, p.orientation.z,
+                              p.orientation.w]],
+            )  # fmt: skip
+            writer.write_cdr("/pose_reference", stamp, data)
+        wrong = "carries geometry_msgs/msg/PoseStamped, got a message of type " + JS
+        with pytest.raises(ValueError, match=wrong):
+            writer.write("/pose_reference", 0, Serialized(JS, data))
+        with pytest.raises(ValueError, match="unknown topic '/nowhere'"):
+            writer.write_cdr("/nowhere", 0, data)
+    for a, b in zip(_mcap_files(objects), _mcap_files(serialized), strict=True):
+        assert (objects / a).read_bytes() == (serialized / b).read_bytes()
+
+
+def test_read_arrays_reads_what_read_bag_reads(tmp_path):
+    bag = tmp_path / "run"
+    with Ros2BagWriter(bag, {**TOPICS, "/empty": JS}, segment_duration_s=0.5) as writer:
+        _write_samples(writer, range(1300))
+    arrays = read_arrays(bag)
+    assert sorted(arrays) == ["/joint_states", "/pose_reference"]  # "/empty" has no message
+    got = {t: [(s, m) for topic, s, m in read_bag(bag) if topic == t] for t in TOPICS}
+    joints = arrays["/joint_states"]
+    assert joints.names == NAMES and joints.frame_id == ""
+    assert (
+        joints.stamp_ns.tolist()
+        == [s for s, _ in got["/joint_states"]]
+        == list(range(0, 1300 * MS, MS))
+    )
+    positions = [m.position for _, m in got["/joint_states"]]
+    np.testing.assert_array_equal(joints.fields["position"], positions)
+    np.testing.assert_array_equal(joints.fields["velocity"], [_joints(k)[2] for k in range(1300)])
+    assert joints.fields["effort"].shape == (1300, 0)
+    poses = arrays["/pose_reference"]
+    assert poses.frame_id == "base"
+    np.testing.assert_array_equal(poses.fields["position"][:, 0], 0.001 * np.arange(1300))
+    np.testing.assert_array_equal(
+        poses.fields["orientation"][:, 1], [m.pose.orientation.y for _, m in got["/pose_reference"]]
+    )
+    assert read_arrays(bag, ["/pose_reference"]).keys() == {"/pose_reference"}
+
+
+def test_read_arrays_without_a_fixed_layout_and_its_errors(tmp_path):
+    bag = tmp_path / "run"
+    store = typestore()
+    with Ros2BagWriter(bag, {"/nameless": JS, "/frames": PS, "/text": "std_msgs/msg/String"}) as w:
+        for k in range(3):
+            w.write("/nameless", k, joint_state(k, []))  # no names: decoded one by one
+            w.write("/frames", k, pose_stamped(k, k, 0, 0, 0, 0, 0, 1, f"frame{k % 2}"))
+            w.write("/text", k, store.types["std_msgs/msg/String"](data="hello"))
+    nameless = read_arrays(bag, ["/nameless"])["/nameless"]
+    assert nameless.names == () and nameless.stamp_ns.tolist() == [0, 1, 2]
+    assert nameless.fields["position"].shape == (3, 0)
+    with pytest.raises(ValueError, match=r"frames \['frame0', 'frame1'\]; use read_bag"):
+        read_arrays(bag, ["/frames"])
+    with pytest.raises(ValueError, match="/text is of type std_msgs/msg/String"):
+        read_arrays(bag, ["/text"])
+    with pytest.raises(ValueError, match="/missing is not in the bag"):
+        read_arrays(bag, ["/missing"])
+    with pytest.raises(FileNotFoundError, match=r"no metadata\.yaml"):
+        read_arrays(tmp_path)

@@ -26,7 +26,7 @@ import numpy as np
 
 from rehabpm import analysis
 from rehabpm.paths import PAPER_DEPLOYMENT
-from rehabpm.recording.reader import read_bag
+from rehabpm.recording.reader import TopicArrays, read_arrays
 from rehabpm.reports.experiment import write_figures, write_report
 from rehabpm.run import load_deployment, movement_properties, robot_of, run_deployment
 from rehabpm.summary import RunSummary
@@ -42,6 +42,9 @@ __all__ = [
 ]
 
 PAPER_PID = PAPER_DEPLOYMENT  # the name this module's users know
+RECORDED = ("/joint_states", "/joint_reference", "/joint_command", "/pose_reference",
+            "/pose_measured")  # fmt: skip
+"""The topics a recording must have (``/twin/joint_states`` too if there was a twin)."""
 
 MOVEMENTS: dict[str, tuple[str, Callable, dict]] = {
     # name: (trajectory kind, checked constructor, parameters; defaults in trajectories.py)
@@ -69,66 +72,54 @@ def _stamps_equal(a: np.ndarray, b: np.ndarray, what: str) -> None:
         raise ValueError(f"recording: {what} are not stamped at the same instants as /joint_states")
 
 
+def _pose_of(poses: TopicArrays) -> np.ndarray:
+    """``(x, z, pitch, yaw)`` of recorded poses; ``R = Ry(pitch) Rz(yaw)``, whose
+    quaternion is ``(sp sy, sp cy, cp sy, cp cy)`` (x, y, z, w)."""
+    p = poses.fields["position"]
+    x, y, z, w = poses.fields["orientation"].T
+    R02 = 2 * (x * z + w * y)
+    R22 = 1 - 2 * (x**2 + y**2)
+    R10 = 2 * (x * y + w * z)
+    R11 = 1 - 2 * (x**2 + z**2)
+    return np.stack([p[:, 0], p[:, 2], np.arctan2(R02, R22), np.arctan2(R10, R11)], axis=-1)
+
+
 def load_recording(directory: str | Path) -> Recording:
-    """Read a recording written by ``rehabpm run --out`` (a rosbag2 MCAP directory)."""
+    """Read a recording written by ``rehabpm run --out`` (a rosbag2 MCAP directory).
+
+    Read as arrays (:func:`~rehabpm.recording.reader.read_arrays`), each topic at once.
+    """
     directory = Path(directory)
-    series: dict[str, list] = {}
-    for topic, stamp_ns, msg in read_bag(directory):
-        series.setdefault(topic, []).append((stamp_ns, msg))
-    missing = [
-        t
-        for t in (
-            "/joint_states",
-            "/joint_reference",
-            "/joint_command",
-            "/pose_reference",
-            "/pose_measured",
-        )
-        if t not in series
-    ]
+    topics = read_arrays(directory)
+    missing = [t for t in RECORDED if t not in topics]
     if missing:
         raise ValueError(f"{directory}: recording has no {', '.join(missing)}")
-
-    def joints(topic: str, field: str) -> tuple[np.ndarray, np.ndarray]:
-        rows = series[topic]
-        return (
-            np.array([s for s, _ in rows], dtype=np.int64),
-            np.array([np.asarray(getattr(m, field), dtype=float) for _, m in rows]),
-        )
-
-    def poses(topic: str) -> tuple[np.ndarray, np.ndarray]:
-        rows = series[topic]
-        out = np.empty((len(rows), 4))
-        for i, (_, m) in enumerate(rows):
-            p, o = m.pose.position, m.pose.orientation
-            # R = Ry(pitch) Rz(yaw): q = (sp sy, sp cy, cp sy, cp cy) (x, y, z, w).
-            R02 = 2 * (o.x * o.z + o.w * o.y)
-            R22 = 1 - 2 * (o.x**2 + o.y**2)
-            R10 = 2 * (o.x * o.y + o.w * o.z)
-            R11 = 1 - 2 * (o.x**2 + o.z**2)
-            out[i] = (p.x, p.z, math.atan2(R02, R22), math.atan2(R10, R11))
-        return np.array([s for s, _ in rows], dtype=np.int64), out
-
-    stamps, q = joints("/joint_states", "position")
-    _, v = joints("/joint_states", "velocity")
-    for topic in ("/joint_reference", "/joint_command"):
-        _stamps_equal(joints(topic, "position")[0], stamps, topic)
-    q_ref = joints("/joint_reference", "position")[1]
-    u = joints("/joint_command", "effort")[1]
-    s_ref, pose_ref = poses("/pose_reference")
-    _stamps_equal(s_ref, stamps, "/pose_reference")
-    s_meas, pose_measured = poses("/pose_measured")
-    if s_meas.shape != stamps.shape:
+    joints = topics["/joint_states"]
+    stamps = joints.stamp_ns
+    for topic in ("/joint_reference", "/joint_command", "/pose_reference"):
+        _stamps_equal(topics[topic].stamp_ns, stamps, topic)
+    measured = topics["/pose_measured"]
+    pose_measured = _pose_of(measured)
+    if measured.stamp_ns.shape != stamps.shape:
         # Samples whose forward kinematics failed were not recorded.
         full = np.full((stamps.size, 4), np.nan)
-        full[np.searchsorted(stamps, s_meas)] = pose_measured
+        full[np.searchsorted(stamps, measured.stamp_ns)] = pose_measured
         pose_measured = full
-    q_true = joints("/twin/joint_states", "position")[1] if "/twin/joint_states" in series else None
-    return Recording(stamps / 1e9, q, v, q_ref, u, pose_ref, pose_measured, q_true)
+    truth = topics.get("/twin/joint_states")
+    return Recording(
+        time_s=stamps / 1e9,
+        q=joints.fields["position"],
+        v=joints.fields["velocity"],
+        q_ref=topics["/joint_reference"].fields["position"],
+        u=topics["/joint_command"].fields["effort"],
+        pose_ref=_pose_of(topics["/pose_reference"]),
+        pose_measured=pose_measured,
+        q_true=None if truth is None else truth.fields["position"],
+    )
 
 
 def metrics_from_recording(
-    directory: str | Path,
+    recording: str | Path | Recording,
     *,
     steady_interval_s: tuple[float, float] | None = None,
     period_s: float | None = None,
@@ -136,12 +127,13 @@ def metrics_from_recording(
 ) -> dict:
     """Tracking errors and phase offsets of a recording (what ``metrics.json`` holds).
 
+    ``recording``: its directory, or the :class:`Recording` already loaded.
     Errors are measured − reference over the whole recording. The phase
     offset (shift registration, :func:`rehabpm.analysis.phase_offsets`) is
     computed per joint over the whole recording and, for the periodic part
     (``steady_interval_s``, whole ``period_s`` cycles), per cycle.
     """
-    rec = load_recording(directory)
+    rec = recording if isinstance(recording, Recording) else load_recording(recording)
     metrics: dict = {**analysis.tracking_errors(rec.q, rec.q_ref)}
     offsets = analysis.phase_offsets(rec.time_s, rec.q, rec.q_ref)
     metrics["phase_offset_s"] = {k: offsets[k] for k in ("per_joint", "mean", "std")}
@@ -254,9 +246,8 @@ def run_paper_experiment(
             },
         }
         (folder / "experiment.json").write_text(json.dumps(experiment, indent=2) + "\n")
-        metrics = metrics_from_recording(
-            folder / "recording", steady_interval_s=steady, period_s=cycle_s
-        )
+        recording = load_recording(folder / "recording")  # once, for metrics and figures
+        metrics = metrics_from_recording(recording, steady_interval_s=steady, period_s=cycle_s)
         metrics.update(
             movement=name,
             paper=_paper_values(name),
@@ -267,7 +258,7 @@ def run_paper_experiment(
             status=run.summary.status.value,
         )
         (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        write_figures(load_recording(folder / "recording"), folder, title=name.replace("_", " "))
+        write_figures(recording, folder, title=name.replace("_", " "))
         results[name] = metrics
     write_report(out, results)
     return results
