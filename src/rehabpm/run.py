@@ -153,8 +153,8 @@ class RunHooks:
     on_graph: Callable[[Graph], None] | None = None
     """Called with the built graph before the run starts."""
     bag_writer: Callable[..., Any] | None = None
-    """Factory of the recording's bag writer (default ``Ros2BagWriter``), for a writer
-    thread only (a lockstep run, or ``recorder_process=False``)."""
+    """Factory of the recording's bag writer (default ``Ros2BagWriter``); a factory
+    lives in this process, so the run given one writes from a thread."""
 
 
 @dataclass
@@ -193,8 +193,9 @@ def run_deployment(
     ``record`` (default: when ``out_dir`` is given) adds a
     :class:`~rehabpm.components.recorder.Recorder` wired as the file's
     ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``;
-    its writer is a process of its own in a real-time run and a thread in a
-    lockstep one (``recorder_process`` chooses otherwise, e.g. to measure both).
+    its writer is a process of its own, or a thread with ``recorder_process=False``
+    (the default with ``hooks.bag_writer``). A lockstep run loses no row: its
+    recorder waits for the writer when the ring is full.
     ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
     ``out_dir`` also gets ``safety_events.json`` and ``trace.npz``.
     """
@@ -220,12 +221,13 @@ def run_deployment(
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
         if recorder_process is None:
-            recorder_process = use_realtime
+            recorder_process = hooks.bag_writer is None
         in_process = not (recorder_process and out_dir is not None)
         if record:
             recording = _Recording(
                 deployment, twin, robot, duration_s, activity_spec.period_s,
-                in_process=in_process, bag_writer=hooks.bag_writer,
+                in_process=in_process, bag_writer=hooks.bag_writer, realtime=use_realtime,
+                writes=out_dir is not None,
             )  # fmt: skip
             components, connections = recording.extras()
             extra_components.extend(components)
@@ -374,9 +376,11 @@ def final_safety_mode(graph: Graph) -> SafetyMode | None:
 class _Recording:
     """The recorder component, its hand-off ring and its writer, for one run.
 
-    The writer is a thread of this process in a lockstep run, and a process of
-    its own in a real-time run (``in_process=False``): a thread there would make
-    the loop wait for the GIL (:mod:`rehabpm.recording.writer`).
+    The writer is a process of its own (``in_process=False``): a thread would
+    make a real-time loop wait for the GIL and slow a lockstep one down
+    (:mod:`rehabpm.recording.writer`). A real-time run starts once the writer
+    has opened its bag; a lockstep one at once, and its recorder waits for room
+    in a full ring instead of dropping rows (``recording_may_wait``).
     """
 
     def __init__(
@@ -389,11 +393,16 @@ class _Recording:
         *,
         in_process: bool = True,
         bag_writer: Callable[..., Any] | None = None,
+        realtime: bool = False,
+        writes: bool = True,
     ):
         self.robot = robot
+        self.realtime = realtime
+        # A lockstep recorder waits for a full ring's writer; with no writer it must not.
+        self.may_wait = not realtime and writes
         self.connections = wiring(deployment, "recorder", "recording")  # refuses first
         # Room for the whole run up to 60 s of rows: a writer that falls behind
-        # makes the loop drop rows (counted), never wait.
+        # makes a real-time loop drop rows (counted), never wait.
         rows = min(round(duration_s / period_s) + 10, round(60.0 / period_s))
         self.process = None
         if in_process:
@@ -417,6 +426,7 @@ class _Recording:
     def resources(self) -> dict:
         resources = {
             "recording_ring": self.ring,
+            "recording_may_wait": self.may_wait,
             **({"truth": self.twin.actuated_truth} if self.twin is not None else {}),
         }
         if self.process is not None:
@@ -435,7 +445,7 @@ class _Recording:
             return
         if self.process is not None:
             self.process.mailbox.log = self.safety_log
-            self.process.start(directory, loop_cpu)
+            self.process.start(directory, loop_cpu, wait=self.realtime)
             self.started = True
             return
         options = {} if self.bag_writer is None else {"bag_writer": self.bag_writer}

@@ -1,13 +1,17 @@
-"""``Recorder``: samples the loop's signals every cycle into a bounded, non-blocking hand-off.
+"""``Recorder``: samples the loop's signals every cycle into a bounded hand-off.
 
-The loop never waits on recording: each cycle packs one row (the executor's
-time, the connected signals, the twin's truth when a ``truth`` resource is
-given) and offers it to a bounded ring. A full ring drops the row and counts
-it. Writing the rows to a file (:mod:`rehabpm.recording.writer`) happens on
-another thread in a lockstep run (a :class:`~rehabpm.rt.handoff.SnapshotRing`)
-and in another process in a real-time run (a shared-memory
-:class:`~rehabpm.rt.shm.SharedRing`; the safety events go along through a
-``recording_events`` resource).
+Each cycle it packs one row (the executor's time, the connected signals, the
+twin's truth when a ``truth`` resource is given) and offers it to a bounded
+ring. Writing the rows to a file (:mod:`rehabpm.recording.writer`) happens
+in another process (a shared-memory :class:`~rehabpm.rt.shm.SharedRing`; the
+safety events go along through a ``recording_events`` resource) or on
+another thread (a :class:`~rehabpm.rt.handoff.SnapshotRing`).
+
+A real-time loop never waits on recording: a full ring drops the row and
+counts it. A lockstep run, where waiting costs only wall time, says so with
+the resource ``recording_may_wait``: there the recorder waits for room
+instead, so that no row is lost. It keeps count of the room it last saw, so
+it looks at the ring's counters only when that is used up.
 
 Row layout (``COLUMNS``): ``time_s``, then four values each of ``q`` (m,
 measured), ``v`` (m/s, estimated), ``q_ref`` (m), ``u`` (V), ``pose_ref``
@@ -16,6 +20,8 @@ measured), ``v`` (m/s, estimated), ``q_ref`` (m), ``u`` (V), ``pose_ref``
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -27,6 +33,8 @@ TRUTH = ("q_true", "q_dot_true", "current_true")
 COLUMNS = ("time_s", *SIGNALS, *TRUTH)
 """Each name after ``time_s`` is four columns."""
 WIDTH = 1 + 4 * (len(SIGNALS) + len(TRUTH))
+WAIT_POLL_S = 0.001
+"""How often a recorder that may wait looks again for room in a full ring, s."""
 
 
 def wiring(deployment, sink: str, why: str = "[recording]"):
@@ -63,6 +71,7 @@ class Recorder(Component):
     requires = ("clock", "recording_ring")
     ring_resource = "recording_ring"
     with_truth = True
+    """Record the truth; read the writer's health, forward the events, wait if allowed."""
 
     def configure_hook(self) -> bool:
         self._ring = self.resources[self.ring_resource]
@@ -74,6 +83,8 @@ class Recorder(Component):
         # A recorder in another process gets the safety events through shared memory.
         events = self.resources.get("recording_events") if self.with_truth else None
         self._forward_events = events.forward if events is not None else None
+        self._may_wait = self.with_truth and bool(self.resources.get("recording_may_wait"))
+        self._room = 0  # rows the ring surely takes (known when it was last looked at)
         self._clock = self.resources["clock"]
         self._row = np.full(WIDTH, np.nan)
         self._truth_row = np.full(12, np.nan)
@@ -96,7 +107,23 @@ class Recorder(Component):
         if self._truth is not None:
             self._truth(self._truth_row)
             row[self._truth_columns] = self._truth_row
+        if self._may_wait:
+            if self._room == 0:
+                self._room = self._wait_for_room()
+            self._room -= 1
         self._ring.offer(row)
+
+    def _wait_for_room(self) -> int:
+        """Free slots of the ring, once there is one (lockstep only: this waits).
+
+        Only this process offers, so the room seen stays until it is used.
+        """
+        ring = self._ring
+        while (free := ring.capacity - ring.pending) == 0:
+            if self._health is not None and (failure := self._health()) is not None:
+                raise RuntimeError(f"recording failed: {failure}")
+            time.sleep(WAIT_POLL_S)
+        return free
 
     @property
     def dropped(self) -> int:
@@ -104,7 +131,8 @@ class Recorder(Component):
 
 
 class Tap(Recorder):
-    """The same row as the recorder, for a bridge (``resources["bridge_ring"]``), without truth."""
+    """The same row as the recorder, for a bridge (``resources["bridge_ring"]``), without
+    truth; it never waits (a bridge's full ring drops)."""
 
     requires = ("clock", "bridge_ring")
     ring_resource = "bridge_ring"

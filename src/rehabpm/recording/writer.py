@@ -4,12 +4,12 @@ The :class:`~rehabpm.components.recorder.Recorder` component offers one row
 per cycle to a bounded ring; :class:`RecordingWriter` drains it every
 ``poll_s`` and writes ROS 2 messages into a bag
 (:class:`~rehabpm.recording.bag.Ros2BagWriter`), stamped with the executor's
-clock. In a lockstep run it is a thread of the run's process (the ring a
-:class:`~rehabpm.rt.handoff.SnapshotRing`); in a real-time run it is a
-process of its own (:class:`RecorderProcess` here, the ring a shared-memory
-:class:`~rehabpm.rt.shm.SharedRing`, the safety events through an
-:class:`EventMailbox`; the process is :mod:`rehabpm.recording.sidecar`), see
-the section at the end.
+clock. It is normally a process of its own (:class:`RecorderProcess` here,
+the ring a shared-memory :class:`~rehabpm.rt.shm.SharedRing`, the safety
+events through an :class:`EventMailbox`; the process is
+:mod:`rehabpm.recording.sidecar`), see the section at the end; a run given a
+bag-writer factory (or ``recorder_process=False``) has it as a thread of its
+own process instead (the ring a :class:`~rehabpm.rt.handoff.SnapshotRing`).
 
 | topic | type | content |
 |---|---|---|
@@ -26,7 +26,14 @@ so the bag stays in time order.
 
 Poses are in frame ``base`` (the fixed frame ``{f}``); the orientation is the
 quaternion of ``R_f_m = Ry(pitch) Rz(yaw)``. ``forward`` runs here, off the
-loop, batched over each drained block with the reference poses as guesses.
+loop, batched over each drained block (up to :data:`BLOCK_ROWS` rows) with
+the reference poses as guesses; the joint states and poses of a block are
+serialized together with the fixed layouts of
+:mod:`rehabpm.recording.messages` (``Serializer.FIXED``), or, for
+comparison, one message object at a time by the ``rosbags`` typestore
+(``Serializer.ROSBAGS``). Both give the same bytes, and the block sizes
+change none of them (``forward`` solves each sample on its own), so a
+recording does not depend on how, or how fast, it was written.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -43,20 +51,32 @@ import numpy as np
 from rehabpm.components.recorder import WIDTH, column
 from rehabpm.components.safety_events import FLIGHT_COLUMNS, FaultCode, Reaction, SafetyEvent
 from rehabpm.kinematics import JOINT_NAMES, forward, quaternion_from_pitch_yaw
-from rehabpm.recording.bag import Ros2BagWriter
-from rehabpm.recording.messages import joint_state, pose_stamped, typestore
+from rehabpm.recording.bag import Ros2BagWriter, prepare_directory
+from rehabpm.recording.messages import (
+    JOINT_STATE,
+    POSE_STAMPED,
+    Serialized,
+    joint_state,
+    joint_state_layout,
+    pose_stamped,
+    pose_stamped_layout,
+    typestore,
+)
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
 from rehabpm.rt.sidecar import Sidecar
 
 __all__ = [
+    "BLOCK_ROWS",
     "CLOSED",
     "FAILED",
     "FRAME_ID",
+    "JOINT_FIELDS",
     "READY",
     "TOPICS",
     "EventMailbox",
     "RecorderProcess",
     "RecordingWriter",
+    "Serializer",
 ]
 
 FRAME_ID = "base"
@@ -69,6 +89,29 @@ TOPICS = {
     "/pose_measured": "geometry_msgs/msg/PoseStamped",
     "/safety/events": "std_msgs/msg/String",
 }
+JOINT_FIELDS = {
+    "/joint_states": {"position": "q", "velocity": "v"},
+    "/joint_reference": {"position": "q_ref"},
+    "/joint_command": {"effort": "u"},
+    "/twin/joint_states": {
+        "position": "q_true",
+        "velocity": "q_dot_true",
+        "effort": "current_true",
+    },
+}
+"""The arrays of each joint-state topic: message field -> the recorder's signal (a column)."""
+BLOCK_ROWS = 1000
+_NO_QUATERNION = (math.nan,) * 4
+"""Rows written together at most (one ``forward`` and one serialization per topic)."""
+
+
+class Serializer(Enum):
+    """How :class:`RecordingWriter` serializes its messages; both give the same bytes."""
+
+    FIXED = "fixed"
+    """The fixed layouts of :mod:`rehabpm.recording.messages`, a block at a time."""
+    ROSBAGS = "rosbags"
+    """A ``rosbags`` message object per message, serialized by the typestore (the reference)."""
 
 
 class RecordingWriter:
@@ -76,7 +119,9 @@ class RecordingWriter:
 
     ``bag_writer`` makes the bag (called as ``bag_writer(directory, TOPICS,
     segment_duration_s=...)``; default :class:`~rehabpm.recording.bag.Ros2BagWriter`),
-    e.g. one whose writes fail, to test what a failing disk does.
+    e.g. one whose writes fail, to test what a failing disk does; every message
+    goes through its ``write``. ``serializer`` chooses how messages are made
+    (:class:`Serializer`).
     """
 
     def __init__(
@@ -89,6 +134,7 @@ class RecordingWriter:
         segment_duration_s: float = 1.0,
         events=None,
         bag_writer: Callable[..., Ros2BagWriter] | None = None,
+        serializer: Serializer = Serializer.FIXED,
     ) -> None:
         if ring.width != WIDTH:
             raise ValueError(f"recording: the ring is {ring.width} wide, rows are {WIDTH}")
@@ -109,6 +155,12 @@ class RecordingWriter:
         """Set (once) if writing failed; the loop's recorder then stops the run."""
         self._bag_writer = Ros2BagWriter if bag_writer is None else bag_writer
         self._bag: Ros2BagWriter | None = None
+        self.serializer = Serializer(serializer)
+        self._layouts = {
+            topic: joint_state_layout(JOINT_NAMES, **{f: True for f in fields})
+            for topic, fields in JOINT_FIELDS.items()
+        }
+        self._pose_layout = pose_stamped_layout(FRAME_ID)
 
     def open(self) -> None:
         """Create the bag (its directory and first segment)."""
@@ -117,7 +169,7 @@ class RecordingWriter:
         )
 
     def start(self) -> None:
-        """Open the bag and write on a thread of this process (lockstep runs)."""
+        """Open the bag and write on a thread of this process (``recorder_process=False``)."""
         self.open()
         self._thread = threading.Thread(target=self._run, name="rehabpm-recorder", daemon=True)
         self._thread.start()
@@ -143,14 +195,15 @@ class RecordingWriter:
         self.write_until(self._stop.wait)
 
     def write_until(self, stopped) -> None:
-        """Drain every ``poll_s`` until ``stopped(poll_s)`` is true, then what is left; close.
+        """Write what is pending every ``poll_s`` until ``stopped(poll_s)`` is true, then
+        what is left; close.
 
         A failure is kept in :attr:`error_text` (the loop's recorder then stops the run).
         """
         try:
             while not stopped(self.poll_s):
-                self._write(self.ring.drain())
-            self._write(self.ring.drain())
+                self._write_pending()
+            self._write_pending()
             # Events after the last row (the run's last cycle): at their own stamps.
             self._write_events(up_to_s=math.inf)
         except BaseException as exc:  # reported by stop() and error_text
@@ -162,6 +215,14 @@ class RecordingWriter:
                     self._bag.close()
                 except OSError as exc:  # e.g. still no space: keep the first error
                     self.error_text = self.error_text or f"{type(exc).__name__}: {exc}"
+
+    def _write_pending(self) -> None:
+        """Write the rows pending now, in blocks of at most :data:`BLOCK_ROWS`."""
+        pending = self.ring.pending
+        while pending > 0:
+            rows = self.ring.drain(min(pending, BLOCK_ROWS))
+            pending -= rows.shape[0]
+            self._write(rows)
 
     def _write_events(self, *, up_to_s: float) -> None:
         if self.events is None:
@@ -176,61 +237,85 @@ class RecordingWriter:
             self.events_written += 1
 
     def _write(self, rows: np.ndarray) -> None:
+        """Write a block of rows: per row its safety events, then its messages."""
         if rows.shape[0] == 0:
             return
-        bag = self._bag
-        q = rows[:, column("q")]
+        stamps = np.rint(rows[:, 0] * 1e9).astype(np.int64)  # ns, as round(t * 1e9)
         pose_ref = rows[:, column("pose_ref")]
-        result = forward(self.geometry, q, guess=pose_ref)
+        result = forward(self.geometry, rows[:, column("q")], guess=pose_ref)
         self.forward_failures += int(np.count_nonzero(~result.converged))
-        names = JOINT_NAMES
-        for k in range(rows.shape[0]):
-            row = rows[k]
-            stamp = round(float(row[0]) * 1e9)
-            self._write_events(up_to_s=float(row[0]))
-            bag.write(
-                "/joint_states",
-                stamp,
-                joint_state(stamp, names, position=row[column("q")], velocity=row[column("v")]),
-            )
-            bag.write(
-                "/joint_reference", stamp, joint_state(stamp, names, position=row[column("q_ref")])
-            )
-            bag.write("/joint_command", stamp, joint_state(stamp, names, effort=row[column("u")]))
-            if not np.isnan(row[column("q_true")][0]):
-                truth = joint_state(
-                    stamp,
-                    names,
-                    position=row[column("q_true")],
-                    velocity=row[column("q_dot_true")],
-                    effort=row[column("current_true")],
-                )
-                bag.write("/twin/joint_states", stamp, truth)
-            poses = (
-                ("/pose_reference", row[column("pose_ref")]),
-                ("/pose_measured", result.pose[k]),
-            )
-            for topic, pose in poses:
-                if not np.all(np.isfinite(pose)):
-                    continue
-                qx, qy, qz, qw = quaternion_from_pitch_yaw(float(pose[2]), float(pose[3]))
-                message = pose_stamped(
-                    stamp, float(pose[0]), 0.0, float(pose[1]), qx, qy, qz, qw, FRAME_ID
-                )
-                bag.write(topic, stamp, message)
+        messages = self._joint_messages(stamps, rows)
+        messages["/pose_reference"] = self._pose_messages(stamps, pose_ref)
+        messages["/pose_measured"] = self._pose_messages(stamps, result.pose)
+        written = {
+            "/joint_states": None, "/joint_reference": None, "/joint_command": None,
+            "/twin/joint_states": ~np.isnan(rows[:, column("q_true").start]),
+            "/pose_reference": np.all(np.isfinite(pose_ref), axis=1),
+            "/pose_measured": np.all(np.isfinite(result.pose), axis=1),
+        }  # fmt: skip
+        # Per row, in this order: the topic, its messages, which rows have one (None: all).
+        topics = [(t, messages[t], None if w is None else w.tolist()) for t, w in written.items()]
+        write = self._bag.write
+        times = rows[:, 0].tolist()
+        for k, stamp in enumerate(stamps.tolist()):
+            self._write_events(up_to_s=times[k])
+            for topic, block, has in topics:
+                if has is None or has[k]:
+                    write(topic, stamp, block[k])
             self.rows_written += 1
+
+    def _joint_messages(self, stamps: np.ndarray, rows: np.ndarray) -> dict[str, list]:
+        """Each joint-state topic's message for every row of the block."""
+        out = {}
+        for topic, fields in JOINT_FIELDS.items():
+            values = {field: rows[:, column(signal)] for field, signal in fields.items()}
+            if self.serializer is Serializer.FIXED:
+                data = self._layouts[topic].serialize(stamps, **values)
+                out[topic] = [Serialized(JOINT_STATE, d) for d in data]
+            else:
+                out[topic] = [
+                    joint_state(s, JOINT_NAMES, **{f: v[k] for f, v in values.items()})
+                    for k, s in enumerate(stamps.tolist())
+                ]
+        return out
+
+    def _pose_messages(self, stamps: np.ndarray, poses: np.ndarray) -> list:
+        """A ``PoseStamped`` for every pose ``(x, z, pitch, yaw)`` of the block (``None``
+        where it is not finite: not written)."""
+        finite = np.all(np.isfinite(poses), axis=1)
+        position = np.zeros((poses.shape[0], 3))
+        position[:, 0], position[:, 2] = poses[:, 0], poses[:, 1]
+        # The one definition of the quaternion (plain floats: about 1 µs a pose).
+        angles = zip(poses[:, 2].tolist(), poses[:, 3].tolist(), finite.tolist(), strict=True)
+        orientation = np.array([
+            quaternion_from_pitch_yaw(pitch, yaw) if ok else _NO_QUATERNION
+            for pitch, yaw, ok in angles
+        ]).reshape(-1, 4)  # fmt: skip
+        if self.serializer is Serializer.FIXED:
+            data = self._pose_layout.serialize(stamps, position=position, orientation=orientation)
+            return [Serialized(POSE_STAMPED, d) for d in data]
+        return [
+            pose_stamped(s, *position[k].tolist(), *orientation[k].tolist(), FRAME_ID)
+            if finite[k]
+            else None
+            for k, s in enumerate(stamps.tolist())
+        ]
 
 
 # --------------------------------------------------------------------------- #
-# Real-time runs: the writer in a process of its own
+# The writer in a process of its own
 # --------------------------------------------------------------------------- #
 #
 # A writer thread in the loop's process asks for the GIL every few
 # microseconds of its work; each such switch makes the loop wait, and under
 # load for as long as the fair scheduler keeps the writer off a CPU
-# (rt.realtime.helper_setup). A real-time run's recorder therefore offers its
-# rows to a shared-memory ring (rt.shm.SharedRing) and a sidecar process
-# ``python -m rehabpm.recording.sidecar CONFIG`` writes the bag.
+# (rt.realtime.helper_setup). A lockstep run waits for nothing but would
+# share one core's worth of Python between the loop and the writer. So the
+# recorder offers its rows to a shared-memory ring (rt.shm.SharedRing) and a
+# sidecar process ``python -m rehabpm.recording.sidecar CONFIG`` writes the
+# bag, on another core. A real-time run waits for the sidecar's bag before
+# its first cycle; a lockstep run starts at once (the ring keeps the rows
+# while the sidecar starts, about 1 s of Python start and imports).
 
 READY, CLOSED, FAILED = 1, 0, 2
 """Flag bits of the row ring: the sidecar is writing / the run ended / writing failed."""
@@ -338,13 +423,33 @@ class RecorderProcess:
         self._error: str | None = None
         self._checks = 0
 
-    def start(self, directory: Path, loop_cpu: int | None, timeout_s: float = 60.0) -> None:
+    def start(
+        self,
+        directory: Path,
+        loop_cpu: int | None,
+        *,
+        wait: bool = True,
+        timeout_s: float = 60.0,
+    ) -> None:
+        """Start the sidecar writing the bag ``directory``.
+
+        The directory is made here (``RuntimeError`` if it cannot be, or holds a bag).
+        ``wait``: return once the sidecar has opened its bag (``RuntimeError`` if it
+        could not); else at once, and a failure to open it reaches the run through
+        :meth:`health`, which the loop's recorder reads every cycle.
+        """
+        try:
+            prepare_directory(directory)
+        except OSError as exc:
+            raise RuntimeError(f"recording: {type(exc).__name__}: {exc}") from exc
         self._sidecar.start({
             "robot": str(self.robot.source), "directory": str(directory),
             "ring": self.ring.spec(), "status": self.status.spec(),
             "events": self.mailbox.spec(), "report": str(self._sidecar.report_path),
             "loop_cpu": loop_cpu,
         })  # fmt: skip
+        if not wait:
+            return
         self._sidecar.wait_for(
             lambda: self.ring.flag(READY) or self.ring.flag(FAILED),
             time.monotonic() + timeout_s,
