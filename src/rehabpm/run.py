@@ -445,7 +445,7 @@ class _Recording:
             return
         if self.process is not None:
             self.process.mailbox.log = self.safety_log
-            self.process.start(directory, loop_cpu, wait=self.realtime)
+            self.process.start(directory, loop_cpu, realtime=self.realtime)
             self.started = True
             return
         options = {} if self.bag_writer is None else {"bag_writer": self.bag_writer}

@@ -9,15 +9,27 @@ ring, and reports the counts.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
-from rehabpm.recording.writer import CLOSED, FAILED, READY, EventMailbox, RecordingWriter
+from rehabpm.recording.writer import (
+    BLOCK_ROWS,
+    CLOSED,
+    FAILED,
+    POLL_S,
+    READY,
+    EventMailbox,
+    RecordingWriter,
+)
 from rehabpm.robot import Robot
 from rehabpm.rt.shm import SharedBlock, SharedRing
 from rehabpm.rt.sidecar import SidecarProcess, sidecar_main
 
-__all__ = ["RecorderSidecar", "main"]
+__all__ = ["WAKE_S", "RecorderSidecar", "main"]
+
+WAKE_S = 0.002
+"""How often the sidecar looks whether the run has ended or a block is ready, s."""
 
 
 class RecorderSidecar(SidecarProcess):
@@ -33,6 +45,7 @@ class RecorderSidecar(SidecarProcess):
             self.ring,
             Robot.load(config["robot"]).geometry,
             events=self.mailbox,
+            poll_s=config.get("poll_s", POLL_S),
         )
 
     def serve(self) -> None:
@@ -49,14 +62,21 @@ class RecorderSidecar(SidecarProcess):
             self.ring.set_flag(FAILED)
 
     def _stopped(self, poll_s: float) -> bool:
-        time.sleep(poll_s)
-        # The run closed the ring, or it is gone (killed: then so are we, by
-        # PR_SET_PDEATHSIG, unless that came too late).
-        return self.ring.flag(CLOSED) or not self.parent_alive()
+        """Wait up to ``poll_s``, less if a whole block of rows is pending; stop?"""
+        deadline = time.monotonic() + poll_s
+        while True:
+            # The run closed the ring, or it is gone (killed: then so are we, by
+            # PR_SET_PDEATHSIG, unless that came too late).
+            if self.ring.flag(CLOSED) or not self.parent_alive():
+                return True
+            if self.ring.pending >= BLOCK_ROWS or time.monotonic() >= deadline:
+                return False
+            time.sleep(WAKE_S)
 
     def report(self) -> dict:
         report = self.writer.report()
         del report["rows_dropped"]  # the run counts them (the producer's side)
+        report["process_cpu_s"] = time.process_time()  # start-up and imports included
         return report
 
 
@@ -67,3 +87,7 @@ def main(argv: list[str]) -> None:
 
 if __name__ == "__main__":
     main(sys.argv[1:])
+    # The bag is closed and fsynced and the report written: skip the interpreter's
+    # teardown, about 0.1 s that the run would wait for at its end.
+    sys.stderr.flush()
+    os._exit(0)

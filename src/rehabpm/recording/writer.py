@@ -101,6 +101,11 @@ JOINT_FIELDS = {
 }
 """The arrays of each joint-state topic: message field -> the recorder's signal (a column)."""
 BLOCK_ROWS = 1000
+POLL_S = 0.02
+"""How often a writer that has written everything looks for new rows, s (real time)."""
+LOCKSTEP_POLL_S = 1.0
+"""The same in a lockstep run, whose rows come in fast: the sidecar writes a block as soon
+as one is pending (and stops as soon as the run has ended), else every second."""
 _NO_QUATERNION = (math.nan,) * 4
 """Rows written together at most (one ``forward`` and one serialization per topic)."""
 
@@ -130,7 +135,7 @@ class RecordingWriter:
         ring,
         geometry,
         *,
-        poll_s: float = 0.02,
+        poll_s: float = POLL_S,
         segment_duration_s: float = 1.0,
         events=None,
         bag_writer: Callable[..., Ros2BagWriter] | None = None,
@@ -148,6 +153,8 @@ class RecordingWriter:
         """Anything with a growing ``events`` list of safety events (``SafetyLog``), or None."""
         self.events_written = 0
         self.forward_failures = 0
+        self.cpu_s = 0.0
+        """CPU time spent writing (this thread's), s."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -188,6 +195,7 @@ class RecordingWriter:
             "safety_events_written": self.events_written,
             "rows_dropped": self.ring.dropped,
             "forward_failures": self.forward_failures,
+            "writer_cpu_s": self.cpu_s,
             "directory": str(self.directory),
         }
 
@@ -200,6 +208,7 @@ class RecordingWriter:
 
         A failure is kept in :attr:`error_text` (the loop's recorder then stops the run).
         """
+        started_s = time.thread_time()
         try:
             while not stopped(self.poll_s):
                 self._write_pending()
@@ -215,6 +224,7 @@ class RecordingWriter:
                     self._bag.close()
                 except OSError as exc:  # e.g. still no space: keep the first error
                     self.error_text = self.error_text or f"{type(exc).__name__}: {exc}"
+            self.cpu_s = time.thread_time() - started_s
 
     def _write_pending(self) -> None:
         """Write the rows pending now, in blocks of at most :data:`BLOCK_ROWS`."""
@@ -224,10 +234,13 @@ class RecordingWriter:
             pending -= rows.shape[0]
             self._write(rows)
 
-    def _write_events(self, *, up_to_s: float) -> None:
-        if self.events is None:
-            return
-        log = self.events.events
+    def _write_events(self, *, up_to_s: float, log: list | None = None) -> None:
+        """Write the events logged up to ``up_to_s`` not yet written (``log``: the events,
+        if already read)."""
+        if log is None:
+            if self.events is None:
+                return
+            log = self.events.events
         while self.events_written < len(log) and log[self.events_written].time_s <= up_to_s:
             event = log[self.events_written]
             message = typestore().types["std_msgs/msg/String"](
@@ -257,8 +270,12 @@ class RecordingWriter:
         topics = [(t, messages[t], None if w is None else w.tolist()) for t, w in written.items()]
         write = self._bag.write
         times = rows[:, 0].tolist()
+        # Read once: the loop's recorder hands an event over before the row of its cycle,
+        # so every event up to the block's last row is there once the block is drained.
+        log = [] if self.events is None else self.events.events
         for k, stamp in enumerate(stamps.tolist()):
-            self._write_events(up_to_s=times[k])
+            if self.events_written < len(log):
+                self._write_events(up_to_s=times[k], log=log)
             for topic, block, has in topics:
                 if has is None or has[k]:
                     write(topic, stamp, block[k])
@@ -428,15 +445,16 @@ class RecorderProcess:
         directory: Path,
         loop_cpu: int | None,
         *,
-        wait: bool = True,
+        realtime: bool = True,
         timeout_s: float = 60.0,
     ) -> None:
         """Start the sidecar writing the bag ``directory``.
 
         The directory is made here (``RuntimeError`` if it cannot be, or holds a bag).
-        ``wait``: return once the sidecar has opened its bag (``RuntimeError`` if it
-        could not); else at once, and a failure to open it reaches the run through
-        :meth:`health`, which the loop's recorder reads every cycle.
+        A ``realtime`` run: return once the sidecar has opened its bag (``RuntimeError``
+        if it could not). A lockstep run: return at once (a failure to open the bag
+        reaches the run through :meth:`health`, which the loop's recorder reads every
+        cycle), and the sidecar writes in blocks of :data:`BLOCK_ROWS` rows.
         """
         try:
             prepare_directory(directory)
@@ -446,9 +464,9 @@ class RecorderProcess:
             "robot": str(self.robot.source), "directory": str(directory),
             "ring": self.ring.spec(), "status": self.status.spec(),
             "events": self.mailbox.spec(), "report": str(self._sidecar.report_path),
-            "loop_cpu": loop_cpu,
+            "loop_cpu": loop_cpu, "poll_s": POLL_S if realtime else LOCKSTEP_POLL_S,
         })  # fmt: skip
-        if not wait:
+        if not realtime:
             return
         self._sidecar.wait_for(
             lambda: self.ring.flag(READY) or self.ring.flag(FAILED),
