@@ -87,9 +87,9 @@ class Recorder(Component):
         self._room = 0  # rows the ring surely takes (known when it was last looked at)
         self._clock = self.resources["clock"]
         self._row = np.full(WIDTH, np.nan)
+        self._time = np.zeros(1)
         self._truth_row = np.full(12, np.nan)
-        self._ports = [(self.input(name), column(name)) for name in SIGNALS]
-        self._truth_columns = slice(column("q_true").start, column("current_true").stop)
+        self._reads = tuple(self.input(name).reader() for name in SIGNALS)
         return True
 
     def update_hook(self) -> None:
@@ -100,18 +100,20 @@ class Recorder(Component):
                 raise RuntimeError(f"recording failed: {failure}")
         if self._forward_events is not None:
             self._forward_events()
-        row = self._row
-        row[0] = self._clock.now_s
-        for port, cols in self._ports:
-            row[cols] = port.read()[1]
+        self._time[0] = self._clock.now_s
         if self._truth is not None:
             self._truth(self._truth_row)
-            row[self._truth_columns] = self._truth_row
+        # One numpy call fills the row (in the order of COLUMNS), not one per signal.
+        q, v, q_ref, u, pose_ref = self._reads
+        np.concatenate(
+            (self._time, q()[1], v()[1], q_ref()[1], u()[1], pose_ref()[1], self._truth_row),
+            out=self._row,
+        )
         if self._may_wait:
             if self._room == 0:
                 self._room = self._wait_for_room()
             self._room -= 1
-        self._ring.offer(row)
+        self._ring.offer(self._row)
 
     def _wait_for_room(self) -> int:
         """Free slots of the ring, once there is one (lockstep only: this waits).

@@ -85,6 +85,7 @@ CHUNK_SIZE = 1 << 20  # bytes; chunks are normally finished earlier, every flush
 COMPRESSION = "zstd"  # of the chunks, as rosbag2's MCAP plugin writes them
 MAGIC = b"\x89MCAP0\r\n"  # at the start and the end of an MCAP file
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
+_OP_MESSAGE = int(Opcode.MESSAGE)
 _MESSAGE_INDEX = struct.Struct("<BQHI")  # opcode, length, channel, bytes of (time, offset) pairs
 _LIBRARY = f"rehabpm-{__version__}; {LIBRARY_IDENTIFIER}"
 
@@ -340,6 +341,7 @@ class SegmentFile:
             self.sequence[topic] = 0
 
     def add(self, topic: str, stamp_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        # Per message: the record and its index entry only; counts and times per chunk.
         channel = self.channel_ids[topic]
         sequence = self.sequence[topic]
         self.sequence[topic] = sequence + 1
@@ -355,18 +357,8 @@ class SegmentFile:
             entries = self._chunk_entries[channel] = []
         entries += (stamp_ns, len(chunk))
         publish = stamp_ns if publish_ns is None else publish_ns
-        chunk += _MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel, sequence, stamp_ns, publish)
+        chunk += _MESSAGE.pack(_OP_MESSAGE, 22 + len(data), channel, sequence, stamp_ns, publish)
         chunk += data
-        self._channel_counts[channel] += 1
-        info = self.info
-        info.counts[topic] += 1
-        if self._messages == 0:
-            info.start_ns = info.end_ns = stamp_ns
-        elif stamp_ns < info.start_ns:
-            info.start_ns = stamp_ns
-        elif stamp_ns > info.end_ns:
-            info.end_ns = stamp_ns
-        self._messages += 1
         if len(chunk) >= CHUNK_SIZE:
             self._finish_chunk()
 
@@ -420,6 +412,17 @@ class SegmentFile:
             indexes += _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + size, channel, size)
             indexes += struct.pack(f"<{len(entries)}Q", *entries)
         self._write(chunk + indexes)
+        info = self.info
+        if self._messages == 0:
+            info.start_ns, info.end_ns = self._chunk_start_ns, self._chunk_end_ns
+        else:
+            info.start_ns = min(info.start_ns, self._chunk_start_ns)
+            info.end_ns = max(info.end_ns, self._chunk_end_ns)
+        for topic, channel in self.channel_ids.items():
+            n = len(self._chunk_entries.get(channel, ())) // 2
+            info.counts[topic] += n
+            self._channel_counts[channel] += n
+            self._messages += n
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
             chunk_start_offset=chunk_start, chunk_length=len(chunk),
