@@ -1,4 +1,4 @@
-"""Recording benchmark: what the recorder's writer costs a real-time loop, thread or process.
+"""Recording benchmark: what the recorder's writer costs a run, thread or process.
 
 Runs ``deployments/paper_pid.toml`` on the real-time executor (1 kHz, the twin
 in the loop, ``SCHED_FIFO`` 80 on CPU 1) in three cases, interleaved and
@@ -19,6 +19,17 @@ repetitions), and the rows the writer wrote and dropped.
 Run: ``python benchmarks/bench_recording.py --out out/bench/recording.json``
 (3 x 3 runs of 10 s, without and with load: about 4 minutes; ``make bench``);
 ``--quick``: one run of 3 s per case, without load.
+
+``--lockstep`` measures lockstep runs instead (issue 13): the wall time of
+``run_deployment`` for a 20 s run (``--duration``) without ``out_dir``, with
+it (the writer process) and with the writer thread, alternated
+``--repeats`` times; the medians, the recording's cost relative to the run
+without, and the loop's own wall time.
+
+``--writer`` measures the writer alone: the rows of a 5 s lockstep run
+written into a bag by ``RecordingWriter`` (a thread, the ring filled
+beforehand, so every block has ``BLOCK_ROWS`` rows), with each serializer;
+the writer's CPU time per row.
 """
 
 from __future__ import annotations
@@ -30,13 +41,17 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
 from bench_kinematics import machine_info
-from rehabpm.run import run_deployment
+from rehabpm.components.recorder import WIDTH
+from rehabpm.recording.writer import RecordingWriter, Serializer
+from rehabpm.rt.handoff import SnapshotRing
+from rehabpm.run import RunHooks, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"
@@ -100,13 +115,91 @@ def summarise(runs: list[dict]) -> dict:
     return out
 
 
+LOCKSTEP_CASES = {
+    # case: (out_dir given, recorder_process)
+    "no recording": (False, None),
+    "writer process": (True, True),
+    "writer thread": (True, False),
+}
+
+
+def lockstep_runs(duration_s: float, repeats: int) -> dict:
+    """Wall times of lockstep runs without and with recording, alternated."""
+    runs = []
+    for k in range(repeats):
+        for case, (record, process) in LOCKSTEP_CASES.items():
+            print(f"run {k + 1}/{repeats}: lockstep, {case} ({duration_s:.0f} s)", file=sys.stderr)
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "run" if record else None
+                start = time.perf_counter()
+                run = run_deployment(
+                    DEPLOYMENT, duration_s=duration_s, realtime=False, out_dir=out,
+                    recorder_process=process,
+                )  # fmt: skip
+                wall = time.perf_counter() - start
+            recording = run.summary.recording or {}
+            runs.append({
+                "case": case, "wall_s": wall, "loop_wall_s": run.summary.wall_s,
+                "rows_written": recording.get("rows_written"),
+                "rows_dropped": recording.get("rows_dropped"),
+                "recording_error": recording.get("error"),
+                "status": run.summary.status.value,
+            })  # fmt: skip
+    summary = {}
+    for case in LOCKSTEP_CASES:
+        mine = [r for r in runs if r["case"] == case]
+        summary[case] = {
+            "wall_s": statistics.median(r["wall_s"] for r in mine),
+            "loop_wall_s": statistics.median(r["loop_wall_s"] for r in mine),
+        }
+    base = summary["no recording"]["wall_s"]
+    for case in LOCKSTEP_CASES:
+        summary[case]["cost"] = summary[case]["wall_s"] / base - 1.0
+    return {"duration_s": duration_s, "repeats": repeats, "summary": summary, "runs": runs}
+
+
+def writer_costs(duration_s: float = 5.0, repeats: int = 3) -> dict:
+    """CPU time per row of ``RecordingWriter`` on a run's rows, per serializer."""
+    graphs = []
+    # No out_dir: the rows stay in the recorder's ring.
+    run = run_deployment(
+        DEPLOYMENT, duration_s=duration_s, realtime=False, record=True,
+        hooks=RunHooks(on_graph=graphs.append),
+    )  # fmt: skip
+    recorder = next(c for c in graphs[0].order if c.name == "recorder")
+    rows = recorder.resources["recording_ring"].drain()
+    geometry = robot_of(run.deployment).geometry
+    out = {}
+    for serializer in Serializer:
+        per_row = []
+        for _ in range(repeats):
+            ring = SnapshotRing(rows.shape[0], WIDTH)
+            for row in rows:
+                ring.offer(row)
+            with tempfile.TemporaryDirectory() as tmp:
+                writer = RecordingWriter(Path(tmp) / "bag", ring, geometry, serializer=serializer)
+                writer.start()
+                report = writer.stop()
+            if report["error"] is not None or report["rows_written"] != rows.shape[0]:
+                raise RuntimeError(f"writer: {report}")
+            per_row.append(1e6 * writer.cpu_s / rows.shape[0])
+        out[serializer.value] = {"median_us_per_row": statistics.median(per_row),
+                                 "us_per_row": per_row}  # fmt: skip
+    return {"rows": int(rows.shape[0]), "serializers": out}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--quick", action="store_true", help="One 3 s run per case, no load.")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--duration", type=float, default=None)
+    parser.add_argument("--lockstep", action="store_true", help="Lockstep runs (see the doc).")
+    parser.add_argument("--writer", action="store_true", help="The writer alone (see the doc).")
     args = parser.parse_args()
+    if args.lockstep or args.writer:
+        return lockstep_main(args)
+    args.duration = 10.0 if args.duration is None else args.duration
     repeats, duration = (1, 3.0) if args.quick else (args.repeats, args.duration)
     loads = (False,) if args.quick else (False, True)
     runs = []
@@ -143,6 +236,45 @@ def main() -> int:
     Console().print(table)
     print(f"wrote {args.out}")
     ok = all(r["status"] == "completed" and r["recording_error"] is None for r in runs)
+    return 0 if ok else 1
+
+
+def lockstep_main(args) -> int:
+    report = {
+        "benchmark": "recording (lockstep)",
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "machine": machine_info(),
+        "deployment": str(DEPLOYMENT.relative_to(REPO)),
+    }
+    console = Console()
+    ok = True
+    if args.writer:
+        report["writer"] = writer_costs(repeats=1 if args.quick else args.repeats)
+        table = Table(title=f"The writer alone, {report['writer']['rows']} rows")
+        table.add_column("serializer")
+        table.add_column("writer CPU µs per row (median)")
+        for name, e in report["writer"]["serializers"].items():
+            table.add_row(name, f"{e['median_us_per_row']:.1f}")
+        console.print(table)
+    if args.lockstep:
+        duration = args.duration or (3.0 if args.quick else 20.0)
+        lockstep = lockstep_runs(duration, 1 if args.quick else args.repeats)
+        report["lockstep"] = lockstep
+        table = Table(title=f"Lockstep runs of {duration:.0f} s, {lockstep['repeats']} each "
+                            f"(medians)")  # fmt: skip
+        for col in ("case", "wall s", "cost", "loop wall s"):
+            table.add_column(col)
+        for name, e in lockstep["summary"].items():
+            table.add_row(name, f"{e['wall_s']:.3f}", f"{100 * e['cost']:+.0f} %",
+                          f"{e['loop_wall_s']:.3f}")  # fmt: skip
+        console.print(table)
+        ok = all(
+            r["status"] == "completed" and r["recording_error"] is None
+            and r["rows_dropped"] in (None, 0) for r in lockstep["runs"]
+        )  # fmt: skip
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {args.out}")
     return 0 if ok else 1
 
 

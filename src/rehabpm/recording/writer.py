@@ -154,7 +154,7 @@ class RecordingWriter:
         self.events_written = 0
         self.forward_failures = 0
         self.cpu_s = 0.0
-        """CPU time spent writing (this thread's), s."""
+        """CPU time spent writing (this thread's), s (not in the report: it is a timing)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -195,7 +195,6 @@ class RecordingWriter:
             "safety_events_written": self.events_written,
             "rows_dropped": self.ring.dropped,
             "forward_failures": self.forward_failures,
-            "writer_cpu_s": self.cpu_s,
             "directory": str(self.directory),
         }
 
