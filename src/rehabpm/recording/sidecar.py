@@ -76,7 +76,6 @@ class RecorderSidecar(SidecarProcess):
     def report(self) -> dict:
         report = self.writer.report()
         del report["rows_dropped"]  # the run counts them (the producer's side)
-        report["process_cpu_s"] = time.process_time()  # start-up and imports included
         return report
 
 
