@@ -540,3 +540,43 @@ def test_read_arrays_without_a_fixed_layout_and_its_errors(tmp_path):
         read_arrays(bag, ["/missing"])
     with pytest.raises(FileNotFoundError, match=r"no metadata\.yaml"):
         read_arrays(tmp_path)
+
+
+def test_read_arrays_of_files_without_indexes_and_of_mixed_sizes(tmp_path):
+    """A segment without message indexes is read with mcap's reader; messages of one topic
+    with different sizes are decoded one by one: the same arrays either way."""
+    from mcap.writer import IndexType
+    from mcap.writer import Writer as McapWriter
+
+    bag = tmp_path / "run"
+    with Ros2BagWriter(bag, {**TOPICS, "/names": JS}) as writer:
+        _write_samples(writer, range(300))
+        for k in range(300):  # one name, then two: sizes differ within a chunk
+            writer.write("/names", k * MS, joint_state(k * MS, ["a", "b"][: 1 + k % 2]))
+    expected = read_arrays(bag, TOPICS)
+    with pytest.raises(ValueError, match="/names: the messages name different joints"):
+        read_arrays(bag, ["/names"])
+    (segment,) = [bag / n for n in _mcap_files(bag)]
+    with open(segment, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = list(reader.iter_messages(log_time_order=False))
+    with open(segment, "wb") as f:  # the same messages, chunked, with no index at all
+        out = McapWriter(f, index_types=IndexType.NONE)
+        out.start(profile="ros2", library="test")
+        schema_ids = {s.id: out.register_schema(s.name, s.encoding, s.data)
+                      for s in summary.schemas.values()}  # fmt: skip
+        channel_ids = {c.id: out.register_channel(c.topic, c.message_encoding,
+                                                  schema_ids[c.schema_id], c.metadata)
+                       for c in summary.channels.values()}  # fmt: skip
+        for _, channel, m in messages:
+            out.add_message(channel_ids[channel.id], m.log_time, m.data, m.publish_time)
+        out.finish()
+    with open(segment, "rb") as f:
+        assert make_reader(f).get_summary().chunk_indexes == []
+    again = read_arrays(bag, TOPICS)
+    assert again.keys() == expected.keys()
+    for topic, arrays in expected.items():
+        assert again[topic].stamp_ns.tolist() == arrays.stamp_ns.tolist()
+        for field, values in arrays.fields.items():
+            np.testing.assert_array_equal(again[topic].fields[field], values)
