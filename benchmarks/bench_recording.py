@@ -22,9 +22,10 @@ Run: ``python benchmarks/bench_recording.py --out out/bench/recording.json``
 
 ``--lockstep`` measures lockstep runs instead (issue 13): the wall time of
 ``run_deployment`` for a 20 s run (``--duration``) without ``out_dir``, with
-it (the writer process) and with the writer thread, alternated
-``--repeats`` times; the medians, the recording's cost relative to the run
-without, and the loop's own wall time.
+it but ``record=False`` (the run's own files: ``summary.json``,
+``trace.npz``), with it (the writer process) and with the writer thread,
+alternated ``--repeats`` times; the medians, each one's cost relative to the
+run without ``out_dir``, and the loop's own wall time.
 
 ``--writer`` measures the writer alone: the rows of a 5 s lockstep run
 written into a bag by ``RecordingWriter`` (a thread, the ring filled
@@ -116,10 +117,11 @@ def summarise(runs: list[dict]) -> dict:
 
 
 LOCKSTEP_CASES = {
-    # case: (out_dir given, recorder_process)
-    "no recording": (False, None),
-    "writer process": (True, True),
-    "writer thread": (True, False),
+    # case: (out_dir given, record, recorder_process)
+    "no recording": (False, False, None),
+    "out_dir, no recording": (True, False, None),  # summary.json, trace.npz: not recording
+    "writer process": (True, True, True),
+    "writer thread": (True, True, False),
 }
 
 
@@ -127,14 +129,14 @@ def lockstep_runs(duration_s: float, repeats: int) -> dict:
     """Wall times of lockstep runs without and with recording, alternated."""
     runs = []
     for k in range(repeats):
-        for case, (record, process) in LOCKSTEP_CASES.items():
+        for case, (files, record, process) in LOCKSTEP_CASES.items():
             print(f"run {k + 1}/{repeats}: lockstep, {case} ({duration_s:.0f} s)", file=sys.stderr)
             with tempfile.TemporaryDirectory() as tmp:
-                out = Path(tmp) / "run" if record else None
+                out = Path(tmp) / "run" if files else None
                 start = time.perf_counter()
                 run = run_deployment(
                     DEPLOYMENT, duration_s=duration_s, realtime=False, out_dir=out,
-                    recorder_process=process,
+                    record=record, recorder_process=process,
                 )  # fmt: skip
                 wall = time.perf_counter() - start
             recording = run.summary.recording or {}
