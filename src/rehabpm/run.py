@@ -310,7 +310,8 @@ def run_deployment(
         (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         (out / "safety_events.json").write_text(json.dumps(
             [e.to_dict(with_data=True) for e in safety_log.events], indent=1) + "\n")  # fmt: skip
-        np.savez_compressed(out / "trace.npz", time_s=result.trace_time_s, **{
+        # Not compressed: zlib gains little on float samples and took 0.1 s per 20 s run.
+        np.savez(out / "trace.npz", time_s=result.trace_time_s, **{
             name.replace(".", "__"): values for name, values in result.trace.items()
         })  # fmt: skip
     return Run(deployment, result, summary, graph)

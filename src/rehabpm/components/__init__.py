@@ -1,31 +1,56 @@
 """The robot's modules (the paper's Fig. 7), built on :mod:`rehabpm.rt`.
 
 ``REGISTRY`` maps the type names deployment files use to the classes.
+
+Names are loaded when first used (PEP 562): the recorder's process, which
+needs the row layout of :mod:`.recorder` and the vocabulary of
+:mod:`.safety_events`, does not load every component.
 """
 
-from rehabpm.components.actuators import ActuatorCard
-from rehabpm.components.encoders import EncoderCard
-from rehabpm.components.inverse_kinematics import InverseKinematics
-from rehabpm.components.pid import PassivityPID
-from rehabpm.components.recorder import Recorder
-from rehabpm.components.reference import CartesianReference, ExternalReference, ReferenceInbox
-from rehabpm.components.safety import SafetyMonitor
-from rehabpm.components.velocity import VelocityEstimation
+from __future__ import annotations
 
-REGISTRY = {
-    cls.__name__: cls
-    for cls in (
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
+    from rehabpm.components.actuators import ActuatorCard
+    from rehabpm.components.encoders import EncoderCard
+    from rehabpm.components.inverse_kinematics import InverseKinematics
+    from rehabpm.components.pid import PassivityPID
+    from rehabpm.components.recorder import Recorder
+    from rehabpm.components.reference import (
         CartesianReference,
         ExternalReference,
-        InverseKinematics,
-        EncoderCard,
-        VelocityEstimation,
-        SafetyMonitor,
-        PassivityPID,
-        ActuatorCard,
-        Recorder,
+        ReferenceInbox,
     )
+    from rehabpm.components.safety import SafetyMonitor
+    from rehabpm.components.velocity import VelocityEstimation
+
+    REGISTRY: dict[str, type]
+
+_HOMES = {
+    "ActuatorCard": "rehabpm.components.actuators",
+    "CartesianReference": "rehabpm.components.reference",
+    "EncoderCard": "rehabpm.components.encoders",
+    "ExternalReference": "rehabpm.components.reference",
+    "InverseKinematics": "rehabpm.components.inverse_kinematics",
+    "PassivityPID": "rehabpm.components.pid",
+    "Recorder": "rehabpm.components.recorder",
+    "ReferenceInbox": "rehabpm.components.reference",
+    "SafetyMonitor": "rehabpm.components.safety",
+    "VelocityEstimation": "rehabpm.components.velocity",
 }
+_REGISTERED = (
+    "CartesianReference",
+    "ExternalReference",
+    "InverseKinematics",
+    "EncoderCard",
+    "VelocityEstimation",
+    "SafetyMonitor",
+    "PassivityPID",
+    "ActuatorCard",
+    "Recorder",
+)
 
 __all__ = [
     "REGISTRY",
@@ -40,3 +65,18 @@ __all__ = [
     "SafetyMonitor",
     "VelocityEstimation",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "REGISTRY":
+        value: Any = {cls.__name__: cls for cls in (__getattr__(n) for n in _REGISTERED)}
+    elif name in _HOMES:
+        value = getattr(importlib.import_module(_HOMES[name]), name)
+    else:
+        raise AttributeError(f"module 'rehabpm.components' has no attribute {name!r}")
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_HOMES, "REGISTRY"])

@@ -7,26 +7,64 @@
 - deployment files (:mod:`.deployment`);
 - the lockstep and real-time executors and their statistics (:mod:`.executors`,
   :mod:`.stats`, :mod:`.realtime`).
+
+Names are loaded when first used (PEP 562): a process that needs only the
+shared-memory rings (a sidecar) does not load the executors and pydantic.
 """
 
-from rehabpm.rt.component import Component, ComponentError, ComponentState, NoProperties
-from rehabpm.rt.deployment import Activity, Deployment, DeploymentError
-from rehabpm.rt.executors import (
-    Clock,
-    Executor,
-    ExecutorKind,
-    FaultKind,
-    LockstepExecutor,
-    OverrunPolicy,
-    Plant,
-    RealtimeExecutor,
-    RunError,
-    RunResult,
-    RunStatus,
-)
-from rehabpm.rt.graph import ConnectionSpec, Graph, GraphError
-from rehabpm.rt.ports import Freshness, InputPort, OutputPort, PortSpec
-from rehabpm.rt.stats import CycleStatistics
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
+    from rehabpm.rt.component import Component, ComponentError, ComponentState, NoProperties
+    from rehabpm.rt.deployment import Activity, Deployment, DeploymentError
+    from rehabpm.rt.executors import (
+        Clock,
+        Executor,
+        ExecutorKind,
+        FaultKind,
+        LockstepExecutor,
+        OverrunPolicy,
+        Plant,
+        RealtimeExecutor,
+        RunError,
+        RunResult,
+        RunStatus,
+    )
+    from rehabpm.rt.graph import ConnectionSpec, Graph, GraphError
+    from rehabpm.rt.ports import Freshness, InputPort, OutputPort, PortSpec
+    from rehabpm.rt.stats import CycleStatistics
+
+_HOMES = {
+    "Component": "rehabpm.rt.component",
+    "ComponentError": "rehabpm.rt.component",
+    "ComponentState": "rehabpm.rt.component",
+    "NoProperties": "rehabpm.rt.component",
+    "Activity": "rehabpm.rt.deployment",
+    "Deployment": "rehabpm.rt.deployment",
+    "DeploymentError": "rehabpm.rt.deployment",
+    "Clock": "rehabpm.rt.executors",
+    "Executor": "rehabpm.rt.executors",
+    "ExecutorKind": "rehabpm.rt.executors",
+    "FaultKind": "rehabpm.rt.executors",
+    "LockstepExecutor": "rehabpm.rt.executors",
+    "OverrunPolicy": "rehabpm.rt.executors",
+    "Plant": "rehabpm.rt.executors",
+    "RealtimeExecutor": "rehabpm.rt.executors",
+    "RunError": "rehabpm.rt.executors",
+    "RunResult": "rehabpm.rt.executors",
+    "RunStatus": "rehabpm.rt.executors",
+    "ConnectionSpec": "rehabpm.rt.graph",
+    "Graph": "rehabpm.rt.graph",
+    "GraphError": "rehabpm.rt.graph",
+    "Freshness": "rehabpm.rt.ports",
+    "InputPort": "rehabpm.rt.ports",
+    "OutputPort": "rehabpm.rt.ports",
+    "PortSpec": "rehabpm.rt.ports",
+    "CycleStatistics": "rehabpm.rt.stats",
+}
 
 __all__ = [
     "Activity",
@@ -56,3 +94,16 @@ __all__ = [
     "RunResult",
     "RunStatus",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'rehabpm.rt' has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_HOMES])
