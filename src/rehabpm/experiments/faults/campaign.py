@@ -1,12 +1,13 @@
 """The campaign: every case of :data:`~.table.CASES`, on both cores where it may.
 
-The cases judged on the simulated clock (lockstep runs, refusals) are
+The cases judged on the simulated clock (lockstep runs, refusals, a
+recording process killed once it has written three segments) are
 independent and deterministic: they run in worker processes
 (``concurrent.futures``), as many as the machine has cores (at most
 ``workers``). The cases judged on the wall clock (``Case.wall_clock``: the
-real-time executor's overruns, a writer meeting a full disk, a recording
-process killed at a moment) run afterwards in this process, alone, so that no
-other case takes their CPU. ``faults.json`` lists the cases in the table's
+real-time executor's overruns, a writer meeting a full disk on a real-time
+run) run afterwards in this process, alone, so that no other case takes
+their CPU. ``faults.json`` lists the cases in the table's
 order whichever finished first.
 """
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -62,8 +64,11 @@ def run_campaign(
     pooled = [c for c in chosen if table and workers > 1 and not c.wall_clock]
     results: dict[str, dict] = {}
     if len(pooled) > 1:
-        # spawn, not fork: the caller (a test session, a CLI) may hold threads and locks.
-        context = multiprocessing.get_context("spawn")
+        # A fork copies only the calling thread: with other threads (a test session's),
+        # a lock one of them held would stay locked in the worker, so spawn then.
+        # Alone, fork: the workers start with everything imported (spawn: ~1 s each).
+        alone = threading.active_count() == 1
+        context = multiprocessing.get_context("fork" if alone else "spawn")
         with ProcessPoolExecutor(min(workers, len(pooled)), mp_context=context) as pool:
             futures = {c.id: pool.submit(_run_table_case, c.id, str(out / c.id)) for c in pooled}
             for case_id, future in futures.items():

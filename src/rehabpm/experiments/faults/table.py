@@ -348,7 +348,6 @@ CASES: list[Case] = [
         "the recording stays readable: >= 1000 messages without a gap",
         cases.killed_recording,
         fast=False,
-        wall_clock=True,
     ),
     Case(
         "disk_full",
