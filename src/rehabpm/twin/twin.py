@@ -486,11 +486,11 @@ class Twin:
         """
         d = self._physics.data
         c = self._loop
-        qpos, qvel, current = d.qpos, d.qvel, self._current
-        for k in range(N_AXES):
-            out[k] = qpos[c.qpos[k]]
-            out[4 + k] = qvel[c.dofs[k]]
-            out[8 + k] = current[k]
+        qpos, qvel = d.qpos.tolist(), d.qvel.tolist()  # one store of 12 floats below
+        p0, p1, p2, p3 = c.qpos
+        v0, v1, v2, v3 = c.dofs
+        out[:] = [qpos[p0], qpos[p1], qpos[p2], qpos[p3],
+                  qvel[v0], qvel[v1], qvel[v2], qvel[v3], *self._current]  # fmt: skip
 
     def body_transforms(self) -> dict[str, np.ndarray]:
         """Pose ``T_f_body`` ``(4, 4)`` of every moving body now, by name.
