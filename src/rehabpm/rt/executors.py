@@ -299,28 +299,31 @@ class LockstepExecutor(Executor):
         clock = time.perf_counter_ns
         wall_start = clock()
         status = RunStatus.COMPLETED
+        # Bound once: the loop below runs every period.
+        advance = self.plant.advance if self.plant is not None else None
+        period_s, sim_clock, plant_ns = self.period_s, self.clock, stats.plant_ns
+        cycle, close = self._cycle, stats.close_cycle
         for k in range(n):
-            row = k
             t0 = clock()
-            if self.plant is not None:
+            if advance is not None:
                 try:
-                    self.plant.advance(self.period_s)
+                    advance(period_s)
                 except BaseException:
                     self._shutdown()  # the cards go safe before the error leaves
                     raise
-            stats.plant_ns[row] = clock() - t0
-            self.clock.cycle = k
-            self.clock.now_s = (k + 1) * self.period_s
-            if not self._cycle(row):
-                stats.close_cycle(row, clock() - t0, overrun=False)
+            plant_ns[k] = clock() - t0
+            sim_clock.cycle = k
+            sim_clock.now_s = (k + 1) * period_s
+            if not cycle(k):
+                close(k, clock() - t0, False)
                 status = RunStatus.FAULT
                 break
-            stats.close_cycle(row, self._compute_ns, overrun=False)
+            close(k, self._compute_ns, False)
             if self._stop_requested:
                 status = RunStatus.STOPPED
                 break
             if progress is not None and k % progress_every == 0:
-                progress(stats, self.clock.now_s)
+                progress(stats, sim_clock.now_s)
         wall_s = (clock() - wall_start) / 1e9
         if status is not RunStatus.FAULT:
             self._shutdown()
