@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -198,3 +199,35 @@ def test_a_deployment_without_recording_wiring_is_refused_with_nothing_left(tmp_
         run_deployment(broken, duration_s=1.0, realtime=True, out_dir=tmp_path / "run")
     assert _shm() <= before
     assert _sidecars() == []
+
+
+FORK_OR_SPAWN = """
+import json, sys, threading, time
+from rehabpm.run import run_deployment
+if sys.argv[2] == "thread":
+    threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+run = run_deployment(sys.argv[3], duration_s=6.0, realtime=False, out_dir=sys.argv[1])
+print(json.dumps(run.summary.recording))
+"""
+
+
+@pytest.mark.parametrize(("other_thread", "started"), [(False, "fork"), (True, "spawn")])
+def test_the_writer_is_forked_unless_another_thread_runs(tmp_path, other_thread, started):
+    """Forked (no imports to wait for) when the run's process is alone; else spawned.
+
+    In a process of its own: a test session may hold threads of its own."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    out = subprocess.run(
+        [sys.executable, "-c", FORK_OR_SPAWN, str(tmp_path / "run"),
+         "thread" if other_thread else "alone", str(PAPER_PID)],
+        capture_output=True, text=True, env=env, timeout=120, check=True,
+    )  # fmt: skip
+    recording = json.loads(out.stdout.strip().splitlines()[-1])
+    assert recording["started"] == started
+    assert recording["error"] is None
+    assert recording["rows_written"] == recording["rows_offered"] == 6000
+    assert recording["rows_dropped"] == 0
+    stamps = [t for topic, t, _ in read_bag(tmp_path / "run" / "recording")
+              if topic == "/joint_states"]  # fmt: skip
+    assert len(stamps) == 6000 and np.all(np.diff(stamps) == 1_000_000)
+    assert "Traceback" not in out.stderr  # e.g. the resource tracker's, at exit

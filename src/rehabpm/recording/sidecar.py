@@ -79,6 +79,10 @@ class RecorderSidecar(SidecarProcess):
         return report
 
 
+SIDECAR = RecorderSidecar
+"""What a forked recorder process runs (:class:`~rehabpm.rt.sidecar.Sidecar` with ``fork``)."""
+
+
 def main(argv: list[str]) -> None:
     """The recorder's process (:class:`~rehabpm.recording.writer.RecorderProcess` runs it)."""
     sidecar_main(argv, RecorderSidecar)

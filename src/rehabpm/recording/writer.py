@@ -63,7 +63,7 @@ from rehabpm.recording.messages import (
     typestore,
 )
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
-from rehabpm.rt.sidecar import Sidecar
+from rehabpm.rt.sidecar import ForkedChild, Sidecar
 
 __all__ = [
     "BLOCK_ROWS",
@@ -435,7 +435,7 @@ class RecorderProcess:
         except BaseException:
             self.ring.close()
             raise
-        self._sidecar = Sidecar("rehabpm.recording.sidecar", "the recorder")
+        self._sidecar = Sidecar("rehabpm.recording.sidecar", "the recorder", fork=True)
         self._error: str | None = None
         self._checks = 0
 
@@ -501,6 +501,7 @@ class RecorderProcess:
         report["rows_dropped"] = self.ring.dropped
         report["safety_events_not_sent"] = self.mailbox.not_sent
         report["process"] = "sidecar"
+        report["started"] = "fork" if isinstance(self._sidecar.process, ForkedChild) else "spawn"
         self.close()
         return report
 

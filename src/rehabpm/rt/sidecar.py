@@ -12,23 +12,43 @@ are here:
 - :func:`sidecar_main`, the child's entry point: it dies with the run
   (:class:`~rehabpm.rt.shm.ParentWatch`), stays off the loop's CPU
   (:func:`~rehabpm.rt.shm.keep_off_cpu`) and runs its :class:`SidecarProcess`.
+
+A sidecar made with ``fork=True`` (the recorder's writer) is forked from the
+run's process when that has no other thread: it starts with everything
+imported, where a new Python spends about half a second of CPU importing, on
+the core next to the loop's. Its module names the class it runs
+(``SIDECAR``). With another thread in the process it is started as above: a
+fork copies only the calling thread, so a lock another thread held would
+stay locked in the child.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rehabpm.rt.shm import ParentWatch, keep_off_cpu
 
-__all__ = ["Sidecar", "SidecarError", "SidecarProcess", "sidecar_main"]
+__all__ = [
+    "ForkedChild",
+    "Sidecar",
+    "SidecarError",
+    "SidecarProcess",
+    "run_sidecar",
+    "sidecar_main",
+]
 
 
 class SidecarError(RuntimeError):
@@ -38,11 +58,13 @@ class SidecarError(RuntimeError):
 class Sidecar:
     """One child process ``python -m module CONFIG.json`` of the run."""
 
-    def __init__(self, module: str, what: str) -> None:
+    def __init__(self, module: str, what: str, *, fork: bool = False) -> None:
         self.module = module
         self.what = what
+        self.fork = fork
+        """Fork the child when this process has no other thread (see the module doc)."""
         self.workdir = Path(tempfile.mkdtemp(prefix="rehabpm_sidecar_"))
-        self.process: subprocess.Popen | None = None
+        self.process: subprocess.Popen | ForkedChild | None = None
         self._stderr = None
 
     @property
@@ -54,6 +76,9 @@ class Sidecar:
         path = self.workdir / "config.json"
         path.write_text(json.dumps(config))
         self._stderr = open(self.workdir / "stderr.txt", "wb")  # closed by close()
+        if self.fork and threading.active_count() == 1:
+            self.process = ForkedChild.start(self.module, config, self._stderr.fileno())
+            return
         self.process = subprocess.Popen(
             [sys.executable, "-m", self.module, str(path)],
             stdout=subprocess.DEVNULL,
@@ -118,6 +143,79 @@ class Sidecar:
             self._stderr.close()
         if self.process is None or self.process.poll() is not None:
             shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+class ForkedChild:
+    """A sidecar forked from this process, behind the calls :class:`Sidecar` makes of a
+    ``subprocess.Popen`` (``poll``, ``wait``, ``kill``, ``returncode``)."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    @classmethod
+    def start(cls, module: str, config: dict, stderr_fd: int) -> ForkedChild:
+        """Fork; the child runs ``module.SIDECAR`` on ``config`` and leaves with
+        ``os._exit`` (never through the parent's code, its ``atexit`` or its finalisers)."""
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid:
+            return cls(pid)
+        code = 1
+        try:
+            os.dup2(stderr_fd, 2)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            # The parent's sys.stderr may be anything (a test's capture): use the fds.
+            sys.stdout = open(1, "w", closefd=False)  # left by os._exit, never closed
+            sys.stderr = open(2, "w", closefd=False)
+            _forget_shared_memory_tracking()
+            run_sidecar(importlib.import_module(module).SIDECAR, config)
+            code = 0
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            sys.stderr.flush()
+            os._exit(code)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"sidecar {self.pid}", timeout)
+            time.sleep(0.002)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:  # ended in between
+                pass
+
+
+def _forget_shared_memory_tracking() -> None:
+    """In a forked child: leave the shared memory's tracking to the parent.
+
+    A forked child shares its parent's ``multiprocessing`` resource tracker. Before
+    Python 3.13, attaching a segment registers it there and ``rt.shm`` unregisters
+    it again, which would take the parent's own registration (the creator's, who
+    unlinks it) away. The child neither creates nor unlinks a segment.
+    """
+    from multiprocessing import resource_tracker
+
+    def untracked(name: str, rtype: str) -> None:
+        return None
+
+    resource_tracker.register = untracked
+    resource_tracker.unregister = untracked
 
 
 class SidecarProcess:
@@ -186,8 +284,12 @@ class SidecarProcess:
 
 def sidecar_main(argv: list[str], cls: type[SidecarProcess]) -> None:
     """The child's side: read the config, die with the run, stay off the loop's CPU, run."""
+    run_sidecar(cls, json.loads(Path(argv[0]).read_text()))
+
+
+def run_sidecar(cls: type[SidecarProcess], config: dict) -> None:
+    """Die with the run, stay off the loop's CPU, run ``cls(config)``."""
     watch = ParentWatch()
-    config = json.loads(Path(argv[0]).read_text())
     affinity = keep_off_cpu(config.get("loop_cpu"))
     sidecar = cls(config)
     sidecar.parent = watch
