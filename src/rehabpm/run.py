@@ -50,6 +50,7 @@ from rehabpm.rt import (
     RunStatus,
 )
 from rehabpm.rt.handoff import SnapshotRing
+from rehabpm.rt.sidecar import can_fork
 from rehabpm.summary import (
     CycleSummary,
     ExecutorSummary,
@@ -166,9 +167,11 @@ class Run:
 
 
 LOCKSTEP_WRITER_PROCESS_MIN_S = 5.0
-"""Simulated seconds from which a lockstep run's recording is written by a process:
-on a 2-vCPU guest (benchmarks/bench_recording.py --lockstep, medians of 3) the process
-cost +61 % of a 4 s run's wall time and the thread +57 %; at 10 s +6 % against +54 %."""
+"""Simulated seconds from which a lockstep run's recording is written by a process
+even when that process must be spawned (another thread runs here): on a 2-vCPU guest
+(benchmarks/bench_recording.py --lockstep, medians of 3) a spawned process cost +61 % of
+a 4 s run's wall time and the thread +57 %; at 10 s +6 % against +54 %. A forked one
+cost +36 % of a 3 s run, the thread +63 %."""
 
 CARD_RESOURCES = ("encoder", "dac", "dio", "current_sense")
 """Resources the twin provides; a deployment (or group) without components that need
@@ -200,7 +203,8 @@ def run_deployment(
     ``[recording]`` says, writing a rosbag2 (MCAP) directory ``out_dir/recording``;
     its writer is a process of its own, or a thread with ``recorder_process=False``
     (the default with ``hooks.bag_writer``, and for a lockstep run shorter than
-    :data:`LOCKSTEP_WRITER_PROCESS_MIN_S`; the bytes are the same either way). A
+    :data:`LOCKSTEP_WRITER_PROCESS_MIN_S` in a process with other threads, where the
+    writer could not be forked; the bytes are the same either way). A
     lockstep run loses no row: its recorder waits for the writer when the ring is full.
     ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
     ``out_dir`` also gets ``safety_events.json`` and ``trace.npz``.
@@ -227,10 +231,11 @@ def run_deployment(
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
         if recorder_process is None:
-            # A short lockstep run is over before a writer process has started
-            # (imports, ~0.6 s): a thread writes it sooner (docs/performance.md).
+            # A short lockstep run is over before a spawned writer process has
+            # started (imports, ~0.6 s): a thread writes it sooner. A forked one
+            # (this process has no other thread) starts at once (docs/performance.md).
             recorder_process = hooks.bag_writer is None and (
-                use_realtime or duration_s >= LOCKSTEP_WRITER_PROCESS_MIN_S
+                use_realtime or duration_s >= LOCKSTEP_WRITER_PROCESS_MIN_S or can_fork()
             )
         in_process = not (recorder_process and out_dir is not None)
         if record:

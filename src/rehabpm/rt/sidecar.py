@@ -46,6 +46,7 @@ __all__ = [
     "Sidecar",
     "SidecarError",
     "SidecarProcess",
+    "can_fork",
     "run_sidecar",
     "sidecar_main",
 ]
@@ -76,7 +77,7 @@ class Sidecar:
         path = self.workdir / "config.json"
         path.write_text(json.dumps(config))
         self._stderr = open(self.workdir / "stderr.txt", "wb")  # closed by close()
-        if self.fork and threading.active_count() == 1:
+        if self.fork and can_fork():
             self.process = ForkedChild.start(self.module, config, self._stderr.fileno())
             return
         self.process = subprocess.Popen(
@@ -143,6 +144,11 @@ class Sidecar:
             self._stderr.close()
         if self.process is None or self.process.poll() is not None:
             shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def can_fork() -> bool:
+    """This process has no other thread: a sidecar made with ``fork`` is forked."""
+    return threading.active_count() == 1
 
 
 class ForkedChild:
