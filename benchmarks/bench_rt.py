@@ -241,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     console.print(table)
     if cases["realtime"]:
         rt = Table(title=f"real-time executor, 1 kHz, {rt_s:g} s, other core loaded")
-        for col in ("setting", "wake p50", "p99", "p99.9", "max", "compute p50", "p99", "overruns"):
+        rt.add_column("setting", no_wrap=True)
+        for col in ("wake p50", "p99", "p99.9", "max", "compute p50", "p99", "overruns"):
             rt.add_column(col)
         for case in cases["realtime"]:
             w, c = case["wakeup_latency_us"], case["compute_us"]
