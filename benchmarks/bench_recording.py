@@ -7,7 +7,8 @@ script):
 
 1. ``no recording``: the loop alone;
 2. ``writer thread``: ``--out`` with the writer as a thread of the loop's
-   process (what every run did before; lockstep runs still do);
+   process (what every run did before issue 13; runs given a bag-writer factory
+   still do);
 3. ``writer process``: ``--out`` with the writer in a sidecar process (what a
    real-time run does now).
 
