@@ -147,7 +147,12 @@ class Sidecar:
 
 
 def can_fork() -> bool:
-    """This process has no other thread: a sidecar made with ``fork`` is forked."""
+    """This process has no other Python thread: a sidecar made with ``fork`` is forked.
+
+    Native threads of libraries (OpenBLAS's pool, a DDS participant's) are not
+    counted: a forked sidecar must not use their libraries' locks (the recorder's
+    writer does not: it runs numpy's elementwise arithmetic, zstd and file writes).
+    """
     return threading.active_count() == 1
 
 
