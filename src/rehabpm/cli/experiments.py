@@ -130,8 +130,9 @@ def report(
                 "steady_interval_s": tuple(info["steady_interval_s"]),
                 "period_s": info["cycle_period_s"],
             }
-        metrics = metrics_from_recording(folder, **extra)
-        figures = write_figures(load_recording(folder), target, title=folder.parent.name)
+        loaded = load_recording(folder)  # once, for the metrics and the figures
+        metrics = metrics_from_recording(loaded, **extra)
+        figures = write_figures(loaded, target, title=folder.parent.name)
         target.mkdir(parents=True, exist_ok=True)
         (target / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     stdout.print(f"wrote {target / 'metrics.json'} and {len(figures)} figures")
