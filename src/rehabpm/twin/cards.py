@@ -20,9 +20,7 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
-    dac_code_one,
     dac_codes_list,
-    dac_volts_one,
 )
 from rehabpm.twin.physics import N_AXES
 
@@ -97,24 +95,18 @@ class SimulatedDac:
             floats = [float(v) for v in values]
         except TypeError:  # a nested sequence: not one value per channel
             raise _channel_error(volts) from None
+        board = self._twin._board
         if not math.isfinite(sum(floats)):
             for channel, v in enumerate(floats):
                 if not math.isfinite(v):
                     # Never output a value that was not meant: go to 0 V, then refuse.
-                    self._set([dac_code_one(0.0, bits, lo, hi)] * N_AXES)
+                    board.codes_list, board.volts_list = dac_codes_list(
+                        [0.0] * N_AXES, bits, lo, hi
+                    )
                     raise CardError(f"analog output: channel {channel} value {v} is not finite")
-        board = self._twin._board
+        # Plain lists: written every control cycle; arrays are made on reading.
         board.codes_list, board.volts_list = dac_codes_list(floats, bits, lo, hi)
         return np.array(board.codes_list, dtype=np.int32)
-
-    def _set(self, codes: list[int]) -> None:
-        # Plain lists: written every control cycle; arrays are made on reading.
-        cards = self._twin.robot.cards
-        lo, hi = cards.dac_range_v
-        bits = cards.dac_bits
-        board = self._twin._board
-        board.codes_list = codes
-        board.volts_list = [dac_volts_one(c, bits, lo, hi) for c in codes]
 
     def read_back(self) -> np.ndarray:
         stuck = self._twin.faults.dac_stuck_volts

@@ -44,10 +44,8 @@ from rehabpm.twin.cards import (
     SimulatedEncoder,
 )
 from rehabpm.twin.drives import (
-    ElectricalModel,
     EnabledDrives,
     bridge_voltage_one,
-    joint_force_per_amp,
 )
 from rehabpm.twin.faults import TwinFaults
 from rehabpm.twin.physics import N_AXES, N_UPS, Physics
@@ -144,28 +142,20 @@ class _LoopConstants:
     dofs: tuple[int, ...]
     qpos: tuple[int, ...]
     actuators: tuple[int, ...]
-    motor_rad_per_m: tuple[float, ...]
-    force_per_amp: tuple[float, ...]
+    drives: EnabledDrives
+    """The drives' constants (transmission, force per ampere, current limit, electrics)."""
     holding_n: tuple[float, ...]
-    current_limit_a: float
     watchdog_timeout_s: float
     amplifier: object
 
     @classmethod
-    def of(cls, robot: Robot, physics: Physics) -> _LoopConstants:
-        drives = robot.drives
-
-        def floats(values: np.ndarray) -> tuple[float, ...]:
-            return tuple(float(v) for v in values)
-
+    def of(cls, robot: Robot, physics: Physics, step_s: float) -> _LoopConstants:
         return cls(
             dofs=tuple(int(v) for v in physics.slide_dof),
             qpos=tuple(int(v) for v in physics.slide_qpos),
             actuators=tuple(int(v) for v in physics.actuators),
-            motor_rad_per_m=floats(drives.motor_rad_per_m),
-            force_per_amp=floats(joint_force_per_amp(drives)),
-            holding_n=floats(drives.brake_holding_force_n),
-            current_limit_a=robot.amplifier.current_limit_a,
+            drives=EnabledDrives.of(robot.drives, robot.amplifier, step_s),
+            holding_n=tuple(float(v) for v in robot.drives.brake_holding_force_n),
             watchdog_timeout_s=robot.cards.watchdog_timeout_s,
             amplifier=robot.amplifier,
         )
@@ -195,20 +185,17 @@ class Twin:
         self._physics = Physics.from_mjcf(self.mjcf)
         drives = robot.drives
         self._motor_rad_per_m = drives.motor_rad_per_m.copy()
-        step_s = self.options.physics_step_s
-        self._electrical = ElectricalModel.for_step(drives.motor, step_s)
-        self._enabled_drives = EnabledDrives.of(drives, robot.amplifier, step_s)
         self._speeds = [0.0] * N_AXES  # scratch of the step loop
         self._forces = [0.0] * N_AXES
         counts_per_m = self._motor_rad_per_m * robot.cards.counts_per_motor_rad
         self._counts_per_m_list = counts_per_m.tolist()
         self._index_angle = robot.cards.index_angle_rad.tolist()
-        self._count_modulus = wrap_count_one(-1, robot.cards.counter_bits) + 1
+        self._count_modulus = 1 << robot.cards.counter_bits  # the counters wrap there
         self._friction_n = self._physics.default_frictionloss.copy()
         # State of the step loop as plain floats and ints: per-call numpy
         # overhead on 4-element arrays exceeds the arithmetic (benchmarks/bench_twin.py).
         self._current = [0.0] * N_AXES
-        self._loop = _LoopConstants.of(robot, self._physics)
+        self._loop = _LoopConstants.of(robot, self._physics, self.options.physics_step_s)
         self._engaged = np.ones(N_AXES, dtype=bool)
         self._locked = np.zeros(N_AXES, dtype=bool)
         self._lock_forces_n = [0.0] * N_AXES  # filled by the slip check, every step
@@ -267,12 +254,11 @@ class Twin:
         d = p.data
         board = self._board
         c = self._loop
-        electrical = self._electrical
         current = self._current
         qvel = d.qvel
         ctrl = d.ctrl
         q_before = self._q_list()
-        drives, speeds, forces = self._enabled_drives, self._speeds, self._forces
+        drives, speeds, forces = c.drives, self._speeds, self._forces
         drive_off = False
         for _ in range(n):
             if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
@@ -295,9 +281,9 @@ class Twin:
                     if u is None:
                         current[k] = 0.0
                     else:
-                        w = qvel[c.dofs[k]] * c.motor_rad_per_m[k]
-                        current[k] = electrical.step_one(current[k], u, w, c.current_limit_a)
-                    ctrl[c.actuators[k]] = current[k] * c.force_per_amp[k]
+                        w = qvel[c.dofs[k]] * drives.motor_rad_per_m[k]
+                        current[k] = drives.electrical.step_one(current[k], u, w, drives.limit_a)
+                    ctrl[c.actuators[k]] = current[k] * drives.force_per_amp[k]
                 drive_off = False
             elif enabled:
                 dofs, actuators = c.dofs, c.actuators
@@ -424,7 +410,7 @@ class Twin:
         """Latch the count at each index pulse crossed (once per motor turn, exact count)."""
         two_pi = 2.0 * math.pi
         floor = math.floor
-        gains, phases = self._loop.motor_rad_per_m, self._index_angle
+        gains, phases = self._loop.drives.motor_rad_per_m, self._index_angle
         for k in range(N_AXES):
             g = gains[k]
             phase = phases[k]
