@@ -16,7 +16,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
-    ("foundation", frozenset({"version", "paths", "schema"})),
+    ("foundation", frozenset({"version", "paths", "schema", "lazy"})),
     ("framework and card protocols", frozenset({"rt", "hardware"})),
     (
         "model",

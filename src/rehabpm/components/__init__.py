@@ -9,8 +9,9 @@ needs the row layout of :mod:`.recorder` and the vocabulary of
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rehabpm.lazy import lazy_names
 
 if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
     from rehabpm.components.actuators import ActuatorCard
@@ -67,16 +68,8 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name == "REGISTRY":
-        value: Any = {cls.__name__: cls for cls in (__getattr__(n) for n in _REGISTERED)}
-    elif name in _HOMES:
-        value = getattr(importlib.import_module(_HOMES[name]), name)
-    else:
-        raise AttributeError(f"module 'rehabpm.components' has no attribute {name!r}")
-    globals()[name] = value  # once loaded, a plain attribute
-    return value
+def _registry() -> dict[str, type]:
+    return {cls.__name__: cls for cls in (__getattr__(n) for n in _REGISTERED)}
 
 
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_HOMES, "REGISTRY"])
+__getattr__, __dir__ = lazy_names(__name__, globals(), _HOMES, {"REGISTRY": _registry})

@@ -14,8 +14,9 @@ shared-memory rings (a sidecar) does not load the executors and pydantic.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rehabpm.lazy import lazy_names
 
 if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
     from rehabpm.rt.component import Component, ComponentError, ComponentState, NoProperties
@@ -96,14 +97,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'rehabpm.rt' has no attribute {name!r}")
-    value = getattr(importlib.import_module(home), name)
-    globals()[name] = value  # once loaded, a plain attribute
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_HOMES])
+__getattr__, __dir__ = lazy_names(__name__, globals(), _HOMES)
