@@ -79,14 +79,8 @@ class Physics:
     def q_dot(self) -> np.ndarray:
         return self.data.qvel[self.slide_dof]
 
-    def set_drive_forces(self, force_n: np.ndarray) -> None:
-        self.data.ctrl[self.actuators] = force_n
-
     def drive_forces(self) -> np.ndarray:
         return self.data.actuator_force[self.actuators].copy()
-
-    def set_friction(self, friction_n: np.ndarray) -> None:
-        self.model.dof_frictionloss[self.slide_dof] = friction_n
 
     def damping_forces(self) -> np.ndarray:
         return -self.model.dof_damping[self.slide_dof] * self.q_dot()
