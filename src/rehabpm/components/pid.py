@@ -74,8 +74,8 @@ class PassivityPID(Component):
         if fq is NO_DATA or fv is NO_DATA or fr is NO_DATA:
             return
         q, v, q_ref = q.tolist(), v.tolist(), q_ref.tolist()
-        # One test: a NaN or inf anywhere makes the sum non-finite (as would an
-        # absurd value near 1e308, which is as well refused).
+        # One test: a NaN or inf anywhere makes the sum non-finite (so do values
+        # near 1e308 whose sum overflows: refused as well).
         if not math.isfinite(sum(q) + sum(v) + sum(q_ref)):
             self._u = [0.0] * 4
             self._out.write(self._u)
