@@ -30,6 +30,8 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("bridges", frozenset({"ros2", "distributed"})),
     ("runner", frozenset({"run"})),
     ("applications", frozenset({"launch", "experiments", "exercises"})),
+    ("sessions", frozenset({"sessions"})),
+    ("console", frozenset({"console"})),
     ("interfaces", frozenset({"cli", "__init__"})),
 )
 """Bottom first. ``__init__`` is the facade ``rehabpm/__init__.py``."""

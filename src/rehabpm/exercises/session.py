@@ -23,6 +23,7 @@ the platform there before strapping the foot; the counters are zeroed there).
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,7 @@ from rehabpm.paths import deployment_file
 from rehabpm.patient.loop import LegModel
 from rehabpm.patient.model import Patient
 from rehabpm.robot import Robot
-from rehabpm.run import Run, RunHooks, run_deployment, software_version
+from rehabpm.run import Attachment, Run, RunHooks, run_deployment, software_version
 from rehabpm.twin import Twin
 
 __all__ = [
@@ -118,6 +119,7 @@ def run_exercise(
     report: bool = True,
     force_sensor=None,
     realtime: bool = False,
+    attachments: Sequence[Attachment] = (),
 ) -> ExerciseRun:
     """Plan, check and run ``name`` with ``patient`` on the twin; see the module doc.
 
@@ -127,6 +129,8 @@ def run_exercise(
     :class:`~rehabpm.hardware.force.ForceSensorCard`, e.g. a
     :class:`~rehabpm.hardware.netft.NetFT` driver) replaces the twin's sensor card.
     ``realtime`` runs the loop on the real-time executor (the wall clock's 1 kHz).
+    ``attachments`` join the run from outside the loop (e.g. the console's operator link,
+    :class:`~rehabpm.run.Attachment`).
     """
     leg, plan, check = prepare_exercise(
         name, patient, robot=robot, mode=mode, parameters=parameters
@@ -144,7 +148,7 @@ def run_exercise(
         merged[component] = {**merged.get(component, {}), **values}
     run = run_deployment(
         deployment_file("interaction"), duration_s=duration, out_dir=out_dir, seed=seed,
-        realtime=realtime,
+        realtime=realtime, attachments=attachments,
         properties=merged, robot=leg.robot, hooks=hooks,
         resources={"leg_model": leg, **({} if force_sensor is None else {
             "force_sensor": force_sensor})},
