@@ -513,7 +513,7 @@ def test_the_self_test_refuses_a_pressed_patient_stop(robot):
 
 
 def test_new_codes_are_appended_and_digital_inputs_default_to_no_patient_stop():
-    assert [int(c) for c in FaultCode][-5:] == [21, 22, 23, 24, 25]
+    assert [int(c) for c in FaultCode][20:25] == [21, 22, 23, 24, 25]
     assert FaultCode.REFERENCE_STALE == 20  # nothing renumbered
     assert DigitalInputs(emergency_stop=False, watchdog_ok=True).patient_stop is False
 

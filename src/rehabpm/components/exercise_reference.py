@@ -41,7 +41,9 @@ to 0 and holds (``ended_by_load`` True).
 **Hold** (input ``hold`` = 1, from the patient-safety component): brake at the
 acceleration limit to rest and stay there; the program's timers (settle,
 pauses) do not run meanwhile. When ``hold`` returns to 0 the program goes on
-from where it stopped.
+from where it stopped. **Pause** (input ``pause`` = 1, from the operator's console,
+:class:`~rehabpm.components.operator.OperatorLink`) acts the same way; the two
+are independent (either one holds).
 
 The first cycle after start outputs ``s = 0``; cycle ``m`` outputs the state
 after ``m`` steps, so the exercise lasts ``duration_s(properties, T)`` exactly.
@@ -310,6 +312,12 @@ class ExerciseReference(Component):
             doc="the patient's wrench on the footplate in {f}, for reverse on load",
         ),
         PortSpec("hold", (1,), required=False, doc="1: brake to rest and stay there"),
+        PortSpec(
+            "pause",
+            (1,),
+            required=False,
+            doc="1: the operator paused: brake to rest, timers frozen; 0: go on",
+        ),
     )
     outputs = (
         pose_port("pose_ref", "reference pose (x, z, pitch, yaw) in {f}"),
@@ -341,6 +349,7 @@ class ExerciseReference(Component):
         self._reverse_n = p.reverse_force_n
         self._read_wrench = self.input("wrench_f").reader()
         self._read_hold = self.input("hold").reader()
+        self._read_pause = self.input("pause").reader()
         self._out_pose = self.output("pose_ref")
         self._out_phase = self.output("phase")
         self._out_moving = self.output("moving")
@@ -381,7 +390,10 @@ class ExerciseReference(Component):
             self._first = False
         else:
             fh, hold_value = self._read_hold()
-            hold = fh is not NO_DATA and hold_value[0] > 0.5
+            fp, pause_value = self._read_pause()
+            hold = (fh is not NO_DATA and hold_value[0] > 0.5) or (
+                fp is not NO_DATA and pause_value[0] > 0.5
+            )
             if self._reverse_n is not None and not hold and gen.delta != 0.0:
                 fw, wrench = self._read_wrench()
                 if fw is not NO_DATA:

@@ -6,6 +6,7 @@ It sits in the loop between the inverse kinematics and the PID::
     SafetyMonitor.enable -> actuators.enable     (False: 0 V, brakes on, drives off, latched)
     pid.u -(delayed)-> SafetyMonitor.u           (the last command, for plausibility checks)
     patient.fault -> SafetyMonitor.patient_fault (optional: PatientSafety's FaultCode, 0: none)
+    operator.fault -> SafetyMonitor.operator_fault (optional: OperatorLink's FaultCode, 0: none)
 
 Every cycle it checks the inputs and the hardware signals it can read (the
 emergency-stop input, the patient's stop button, the motor currents) and
@@ -144,6 +145,12 @@ class SafetyMonitor(Component):
             required=False,
             doc="a FaultCode from the patient's safety (PatientSafety.fault), 0: none",
         ),
+        PortSpec(
+            "operator_fault",
+            (1,),
+            required=False,
+            doc="a FaultCode from the operator's console (OperatorLink.fault), 0: none",
+        ),
     )
     outputs = (
         joints_port("q_ref_safe", "m", "the reference the PID follows (held while stopping)"),
@@ -215,6 +222,9 @@ class SafetyMonitor(Component):
         # Unconnected (the paper deployment): not read at all, the cycle as before.
         self._read_patient = patient.reader() if patient.connection is not None else None
         self._patient_safety = self.resources.get("patient_safety")
+        operator = self.input("operator_fault")
+        self._read_operator = operator.reader() if operator.connection is not None else None
+        self._operator_link = self.resources.get("operator_link")
         self._out_ref = self.output("q_ref_safe")
         self._out_enable = self.output("enable")
         self._out_mode = self.output("mode")
@@ -326,7 +336,9 @@ class SafetyMonitor(Component):
         if inputs.patient_stop:
             self._fault(FaultCode.PATIENT_STOP, "the patient's stop button")
         if self._read_patient is not None:
-            self._check_patient()
+            self._check_code(self._read_patient, "patient safety", self._patient_safety)
+        if self._read_operator is not None:
+            self._check_code(self._read_operator, "operator", self._operator_link)
         if not inputs.watchdog_ok and self.mode is not STOPPED:
             self._fault(FaultCode.DRIVE_POWER_LOST, "watchdog relay open: drives unpowered")
         self._act(q, v, q_ref if ref_ok else None, now, p)
@@ -449,8 +461,11 @@ class SafetyMonitor(Component):
             self._T_prev = T
         self._ref_prev = q_ref
 
-    def _check_patient(self) -> None:
-        fp, value = self._read_patient()
+    def _check_code(self, read, source: str, reporter) -> None:
+        """A fault input: a :class:`FaultCode` number (0: none) from ``source``, whose
+        component ``reporter`` (a resource, may be ``None``) keeps the messages with the
+        numbers in ``fault_messages``."""
+        fp, value = read()
         if fp is NO_DATA:
             return
         number = value[0]
@@ -460,12 +475,12 @@ class SafetyMonitor(Component):
             code = FaultCode(int(number))
         except (ValueError, OverflowError):  # not a code (NaN, inf, an unknown number)
             code = FaultCode.COMPONENT_FAULT
-            self._fault(code, f"patient safety: unknown fault code {number!r}")
+            self._fault(code, f"{source}: unknown fault code {number!r}")
             return
         if code in self._logged:
             return
-        message = f"patient safety: {code.name}"
-        details = getattr(self._patient_safety, "fault_messages", None)
+        message = f"{source}: {code.name}"
+        details = getattr(reporter, "fault_messages", None)
         if details and code in details:
             message = f"{message}: {details[code]}"
         self._fault(code, message)

@@ -72,6 +72,8 @@ class FaultCode(IntEnum):
     RANGE_OF_MOTION = 23
     PATIENT_STOP = 24
     FORCE_SENSOR = 25
+    OPERATOR_STOP = 26
+    OPERATOR_LOST = 27
 
 
 REACTIONS = {
@@ -101,6 +103,10 @@ REACTIONS = {
     FaultCode.RANGE_OF_MOTION: Reaction.PROTECTIVE,
     FaultCode.PATIENT_STOP: Reaction.CONTROLLED,
     FaultCode.FORCE_SENSOR: Reaction.CONTROLLED,
+    # The operator's console (components/operator.py): the stop button is the
+    # operator's e-stop; a lost operator is a robot without supervision but in order.
+    FaultCode.OPERATOR_STOP: Reaction.CONTROLLED,
+    FaultCode.OPERATOR_LOST: Reaction.PROTECTIVE,
 }
 
 """The reaction to each fault (docs/safety.md says why)."""
