@@ -21,6 +21,7 @@ if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
     from rehabpm.components.force_sensing import ForceSensing
     from rehabpm.components.inverse_kinematics import InverseKinematics
     from rehabpm.components.knee_load import KneeLoad
+    from rehabpm.components.operator import OperatorLink
     from rehabpm.components.patient_safety import PatientSafety
     from rehabpm.components.pid import PassivityPID
     from rehabpm.components.pose_estimation import PoseEstimation
@@ -46,6 +47,7 @@ _HOMES = {
     "InteractionMode": "rehabpm.components.admittance",
     "InverseKinematics": "rehabpm.components.inverse_kinematics",
     "KneeLoad": "rehabpm.components.knee_load",
+    "OperatorLink": "rehabpm.components.operator",
     "PassivityPID": "rehabpm.components.pid",
     "PatientSafety": "rehabpm.components.patient_safety",
     "PoseEstimation": "rehabpm.components.pose_estimation",
@@ -70,6 +72,7 @@ _REGISTERED = (
     "PatientSafety",
     "PoseEstimation",
     "KneeLoad",
+    "OperatorLink",
 )
 
 __all__ = [
@@ -84,6 +87,7 @@ __all__ = [
     "InteractionMode",
     "InverseKinematics",
     "KneeLoad",
+    "OperatorLink",
     "PassivityPID",
     "PatientSafety",
     "PoseEstimation",
