@@ -1,7 +1,8 @@
-"""Where the project's bundled files are: robot descriptions and deployments.
+"""Where the project's bundled files are: robot descriptions, deployments, patients, programs.
 
-A source checkout keeps them in ``robots/`` and ``deployments/`` beside
-``src/``; this module is the one place that knows that layout.
+A source checkout keeps them in ``robots/``, ``deployments/``, ``patients/``
+and ``programs/`` beside ``src/``; this module is the one place that knows
+that layout.
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ __all__ = [
     "DEPLOYMENTS",
     "PAPER_DEPLOYMENT",
     "PATIENTS",
+    "PROGRAMS",
     "REPO",
     "ROBOTS",
     "deployment_file",
     "patient_file",
+    "program_file",
 ]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -25,6 +28,12 @@ ROBOTS = REPO / "robots"
 DEPLOYMENTS = REPO / "deployments"
 PATIENTS = REPO / "patients"
 """Bundled patient files (pseudonymised presets, docs/patient.md)."""
+PROGRAMS = (
+    REPO / "programs"
+    if (REPO / "programs").is_dir()
+    else Path(__file__).resolve().parent / "programs"
+)
+"""Bundled therapy programs (docs/sessions.md); an installed wheel carries them in the package."""
 
 PAPER_DEPLOYMENT = DEPLOYMENTS / "paper_pid.toml"
 """The paper's control scheme (Fig. 7) with its PID, on the robot of the paper."""
@@ -47,3 +56,8 @@ def deployment_file(name: str) -> Path:
 def patient_file(name: str) -> Path:
     """Path of a bundled patient file, e.g. ``patient_file("healthy_adult")``."""
     return _bundled(PATIENTS, name, "patient")
+
+
+def program_file(name: str) -> Path:
+    """Path of a bundled therapy program, e.g. ``program_file("knee_rehab_basic")``."""
+    return _bundled(PROGRAMS, name, "program")
