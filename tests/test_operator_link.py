@@ -442,3 +442,34 @@ def test_the_events_block_fits_its_capacity():
     assert len(data) <= 4096 and 0 < len(items) < len(events)
     assert items[0]["code"] == "EMERGENCY_STOP" and len(items[0]["message"]) == 200
     assert items[1]["wall_time_s"] == pytest.approx(2.0)
+
+
+def test_a_console_attaching_again_keeps_what_was_commanded(channel):
+    # In another process (the console's): one attached here would unregister the
+    # runner's own segments from this process's resource tracker.
+    restart = (
+        "import json, sys\n"
+        "from rehabpm.console.link import OperatorChannel\n"
+        "first = OperatorChannel.attach(json.loads(sys.argv[1]))\n"
+        "first.heartbeat(); first.pause(True); first.close()\n"
+        "again = OperatorChannel.attach(json.loads(sys.argv[1]))\n"
+        "again.heartbeat(); again.close()\n"
+    )
+    subprocess.run([sys.executable, "-c", restart, json.dumps(channel.spec)], check=True)
+    command = channel.command()
+    assert command["paused"] == 1.0 and command["stop"] == 0.0  # still paused
+    assert 0.0 <= channel.heartbeat_age_s() < 30.0
+
+
+def test_the_segments_of_a_dead_runner_can_be_removed(channel):
+    with pytest.raises(RuntimeError, match="alive"):
+        OperatorChannel.remove_segments(channel.spec)
+    dead = {**channel.spec, "runner_pid": _finished_pid()}
+    assert sorted(OperatorChannel.remove_segments(dead)) == sorted(channel.segment_names)
+    assert segments_exist(channel) == [False] * 4
+
+
+def _finished_pid() -> int:
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid

@@ -40,6 +40,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import replace
+from multiprocessing import shared_memory
 from typing import Any
 
 import numpy as np
@@ -111,6 +112,12 @@ class OperatorChannel:
         self.runner_pid = runner_pid
         self._lock = threading.Lock()
         self._command = np.array([math.nan, 0.0, 0.0, math.nan, 0.0])
+        if not owner:
+            # A console attaching again (it restarted): go on from what was commanded,
+            # so that its first heartbeat does not clear a pause or an end.
+            data = commands.read_new()
+            if data is not None and len(data) == COMMAND_BYTES:
+                self._command[:] = np.frombuffer(data, dtype=np.float64)
         self._loop_commands = OperatorCommands(commands) if owner else None
         self._closed = False
 
@@ -200,6 +207,29 @@ class OperatorChannel:
             raise
         return cls(*made, owner=False, runner_pid=int(spec["runner_pid"]))
 
+    @staticmethod
+    def remove_segments(spec: Mapping[str, Any]) -> list[str]:
+        """Unlink the segments of a channel whose runner died (it could not close them);
+        returns the names removed.
+
+        Raises:
+            RuntimeError: the runner (``spec["runner_pid"]``) is still alive: it owns them.
+        """
+        pid = int(spec["runner_pid"])
+        if _alive(pid):
+            raise RuntimeError(f"operator channel: runner {pid} is alive and owns its segments")
+        removed = []
+        for part in ("commands", "live", "events", "status"):
+            name = spec[part]["name"]
+            try:
+                segment = shared_memory.SharedMemory(name=name)
+            except FileNotFoundError:
+                continue
+            segment.close()
+            segment.unlink()
+            removed.append(name)
+        return removed
+
     @property
     def segment_names(self) -> tuple[str, ...]:
         """The segments' names (``/dev/shm/<name>``)."""
@@ -269,14 +299,7 @@ class OperatorChannel:
 
     def runner_alive(self, pid: int | None = None) -> bool:
         """Whether the runner's process (``pid``, default the channel's) still exists."""
-        pid = self.runner_pid if pid is None else int(pid)
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:  # exists, owned by someone else
-            return True
-        return True
+        return _alive(self.runner_pid if pid is None else int(pid))
 
     @property
     def live_dropped(self) -> int:
@@ -304,19 +327,21 @@ class OperatorChannel:
 
     def command(self) -> dict[str, float | None]:
         """The runner's view of the latest command (``COMMAND_FIELDS``; a time never
-        set is ``None``)."""
+        set is ``None``). Between runs only: during a run the loop polls the same reader
+        (read the attachment's report or the live rows instead)."""
         commands = self._runner_commands()
         commands.poll()
         return commands.as_dict()
 
     def heartbeat_age_s(self) -> float:
-        """Seconds since the console's last heartbeat (``time.monotonic()``); inf: none."""
+        """Seconds since the console's last heartbeat (``time.monotonic()``); inf: none.
+        Between runs only, as :meth:`command`."""
         hb = self.command()["heartbeat_monotonic_s"]
         return math.inf if hb is None else time.monotonic() - hb
 
     def wait_for_operator(self, timeout_s: float, *, fresh_s: float = 0.5) -> bool:
         """Wait up to ``timeout_s`` for a heartbeat younger than ``fresh_s``; whether one
-        came (the loop refuses to start without it)."""
+        came (the loop refuses to start without it). Between runs only, as :meth:`command`."""
         deadline = time.monotonic() + timeout_s
         while True:
             if self.heartbeat_age_s() <= fresh_s:
@@ -358,6 +383,16 @@ class OperatorChannel:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    return True
 
 
 class OperatorAttachment:
