@@ -17,7 +17,8 @@ with 1 when Newton-Raphson does not converge, ``run``, ``node`` and
 One module per command group, registered here in the order ``--help`` lists them:
 :mod:`.kinematics` (ik, fk, workspace, demo), :mod:`.twin` (twin export, urdf,
 render), :mod:`.run` (run, node, inspect), :mod:`.experiments` (experiment
-paper, report, recover, faults), :mod:`.exercises` (exercise list, run);
+paper, report, recover, faults), :mod:`.exercises` (exercise list, run),
+:mod:`.sessions` (patient, program, session), :mod:`.console` (console);
 :mod:`.format` holds what they share.
 Importing this package loads neither MuJoCo, matplotlib, mcap nor cyclonedds:
 the commands that need them import them when they run.
@@ -27,7 +28,7 @@ from __future__ import annotations
 
 import typer
 
-from rehabpm.cli import exercises, experiments, kinematics, run, twin
+from rehabpm.cli import console, exercises, experiments, kinematics, run, sessions, twin
 
 __all__ = ["app", "main"]
 
@@ -47,6 +48,10 @@ experiments.register(app)
 app.add_typer(twin.twin_app, name="twin")
 app.add_typer(experiments.experiment_app, name="experiment")
 app.add_typer(exercises.exercise_app, name="exercise")
+app.add_typer(sessions.patient_app, name="patient")
+app.add_typer(sessions.program_app, name="program")
+app.add_typer(sessions.session_app, name="session")
+console.register(app)
 
 
 def main() -> None:
