@@ -1,0 +1,134 @@
+"""``rehabpm console``: the operator console in the browser (docs/console.md).
+
+The first start on a database without accounts (or ``--init``, which does not
+serve) creates the schema, the engineer account and the bundled programs, and
+prints the engineer's one-time password once. Serving beyond the loopback needs
+a configuration file with ``allow_remote = true`` and a TLS certificate and key.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rehabpm.cli.format import EXIT_ERROR, errors_to_exit, print_error, stdout
+
+__all__ = ["console", "register"]
+
+
+def _print_account(created: tuple[str, str] | None) -> None:
+    if created is None:
+        stdout.print("accounts exist already: log in with one of them")
+        return
+    username, password = created
+    # One value a line, so that a script (or a test) reads them back.
+    stdout.print("created the engineer account; its one-time password is shown only now:")
+    stdout.print(f"  username: {username}", markup=False, highlight=False)
+    stdout.print(f"  password: {password}", markup=False, highlight=False)
+
+
+def console(
+    db: Annotated[
+        str | None,
+        typer.Option(
+            "--db",
+            metavar="PATH",
+            help="SQLite file or SQLAlchemy URL. Default: "
+            "$REHABPM_DB, else the user's data folder.",
+            show_default=False,
+        ),
+    ] = None,
+    host: Annotated[
+        str | None,
+        typer.Option(
+            "--host",
+            help="Address to listen on. Default: 127.0.0.1 (or the config's).",
+            show_default=False,
+        ),
+    ] = None,
+    port: Annotated[
+        int | None,
+        typer.Option(
+            "--port",
+            help="Port. Default: 8080 (or the config's).",
+            show_default=False,
+            min=1,
+            max=65535,
+        ),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            metavar="FILE",
+            help="TOML: host, port, allow_remote, [tls] certfile and keyfile, session_lifetime_s.",
+            show_default=False,
+        ),
+    ] = None,
+    init: Annotated[
+        bool,
+        typer.Option(
+            "--init",
+            help="Create the database and the engineer account, "
+            "print its one-time password, do not serve.",
+        ),
+    ] = False,
+) -> None:
+    """Serve the console: patients, programs, calibration, sessions on the twin, live 3D view,
+    plots and the stop button, in the browser."""  # fmt: skip
+    import os
+
+    from rehabpm.console.config import ConsoleConfigError, check_binding, load_config
+    from rehabpm.sessions.accounts import initialise
+    from rehabpm.sessions.db import DatabaseError, SessionsError, open_database
+
+    with errors_to_exit(ConsoleConfigError, DatabaseError, SessionsError):
+        settings = load_config(config)
+        host = host or settings.host
+        port = port or settings.port
+        if not init:
+            check_binding(host, settings)  # before anything is created or printed
+        database = open_database(db or os.environ.get("REHABPM_DB"))
+        created = initialise(database)
+    if init:
+        stdout.print(f"database: {database.url}", markup=False, highlight=False)
+        _print_account(created)
+        database.close()
+        return
+    if created is not None:
+        _print_account(created)
+    _serve(database, settings, host, port)
+
+
+def _serve(database, settings, host: str, port: int) -> None:
+    import uvicorn
+
+    from rehabpm.console.app import create_app
+    from rehabpm.sessions.runner import recover_sessions
+
+    recovered = recover_sessions(database)
+    if recovered:
+        stdout.print(f"sessions left running by a runner that is gone, now aborted: {recovered}")
+    app = create_app(database, config=settings)
+    scheme = "https" if settings.secure else "http"
+    shown = f"[{host}]" if ":" in host else host
+    stdout.print(f"rehabpm console: {scheme}://{shown}:{port}/  (database {database.url})",
+                 markup=False, highlight=False)  # fmt: skip
+    tls = {}
+    if settings.tls is not None:
+        tls = {"ssl_certfile": str(settings.tls.certfile), "ssl_keyfile": str(settings.tls.keyfile)}
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
+                    **tls)  # fmt: skip
+    except OSError as exc:  # the port is taken, the address not ours
+        print_error(f"{host}:{port}: {exc.strerror or exc}")
+        raise typer.Exit(EXIT_ERROR) from None
+    finally:
+        database.close()
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``rehabpm console`` to ``app``."""
+    app.command("console")(console)
