@@ -79,6 +79,15 @@ def _open(db: str | None):
     return database
 
 
+def _table(title: str, *columns: str):
+    """A table whose cells wrap instead of being cut (names, codes: never cut)."""
+    result = table(title, *columns)
+    for column in result.columns:
+        column.overflow = "fold"
+    result.columns[0].no_wrap = True
+    return result
+
+
 def _deg(value: float | None) -> str:
     return "" if value is None else f"{value:.1f}"
 
@@ -148,7 +157,7 @@ def patient_list(db: DbOption = None) -> None:
                 ))  # fmt: skip
         finally:
             database.close()
-    listing = table("patients", "code", "base", "kg", "m", "sex", "accepted knee range",
+    listing = _table("patients", "code", "base", "kg", "m", "sex", "accepted knee range",
                     "sessions")  # fmt: skip
     for row in rows:
         listing.add_row(*row)
@@ -168,7 +177,7 @@ def patient_show(code: Annotated[str, typer.Argument(metavar="CODE")], db: DbOpt
             points = progress(database, code)
         finally:
             database.close()
-    info = table(f"patient {p.code}", "field", "value")
+    info = _table(f"patient {p.code}", "field", "value")
     for field, value in (
         ("base", p.base), ("body mass", f"{p.body_mass_kg:g} kg"), ("height", f"{p.height_m:g} m"),
         ("sex", p.sex), ("consent", f"{p.consent_at:%Y-%m-%d %H:%M} UTC by {p.consent_by}"),
@@ -176,14 +185,14 @@ def patient_show(code: Annotated[str, typer.Argument(metavar="CODE")], db: DbOpt
     ):  # fmt: skip
         info.add_row(field, value)
     stdout.print(info)
-    cal = table("range-of-motion calibrations", "id", "when (UTC)", "by", "knee range",
+    cal = _table("range-of-motion calibrations", "id", "when (UTC)", "by", "knee range",
                 "accepted")  # fmt: skip
     for c in calibrations:
         accepted = f"{c.accepted_at:%Y-%m-%d %H:%M} by {c.accepted_by}" if c.accepted else "no"
         cal.add_row(str(c.id), f"{c.created_at:%Y-%m-%d %H:%M}", c.created_by,
                     _range(c.measured_min_deg, c.measured_max_deg), accepted)  # fmt: skip
     stdout.print(cal)
-    history = table("sessions", "id", "started (UTC)", "program", "status", "knee range",
+    history = _table("sessions", "id", "started (UTC)", "program", "status", "knee range",
                     "peak force (N)")  # fmt: skip
     for s in points:
         history.add_row(str(s["id"]), s["started_at"][:16].replace("T", " "), s["program"],
@@ -258,7 +267,7 @@ def program_list(db: DbOption = None) -> None:
             programs = list_programs(database)
         finally:
             database.close()
-    listing = table("programs", "name", "robot", "exercises", "description")
+    listing = _table("programs", "name", "robot", "exercises", "description")
     for p in programs:
         exercises = ", ".join(f"{e.exercise} ({e.mode})" for e in p.exercises)
         listing.add_row(p.name, p.robot, exercises, p.description)
@@ -378,7 +387,7 @@ def session_list(
             sessions = list_sessions(database, patient)
         finally:
             database.close()
-    listing = table("sessions", "id", "started (UTC)", "patient", "program", "operator",
+    listing = _table("sessions", "id", "started (UTC)", "patient", "program", "operator",
                     "status", "stop reason")  # fmt: skip
     for s in sessions:
         listing.add_row(str(s.id), f"{s.started_at:%Y-%m-%d %H:%M:%S}", s.patient.code,
