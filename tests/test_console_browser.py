@@ -1,0 +1,422 @@
+"""The console in a real browser: headless Chromium driven through Playwright.
+
+One ``rehabpm console`` serves a temporary database for the whole module, started
+as a user starts it (``rehabpm console --init`` prints the engineer's one-time
+password, ``rehabpm console --db DB --port P`` serves). The tests run in file
+order, like a day at the clinic: a wrong password is refused; the engineer logs
+in, adds a patient (with consent) and a therapist, whose settings change is
+refused; the therapist runs the short passive knee program on the twin and
+stops it with the large button (a category 1 stop within 50 ms of the click),
+then with the Escape key; after a reload both sessions are in the history with
+their reports; a longer program of the therapist's runs to its end while its 3D
+view and plots are watched (>= 20 Hz, pixels that change), the console answers
+another tab and the patient's view follows; it is "completed" in the history.
+
+The measured numbers are printed (``pytest -s``). ``REHABPM_SCREENSHOTS=docs/console``
+also writes the pictures of docs/console.md.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright
+
+from console_browser_helpers import (
+    VIEWPORT,
+    ConsoleServer,
+    chromium_executable,
+    free_port,
+    initialise_console,
+    screenshot,
+)
+
+PROGRAM = "knee_passive_short"
+LONGER = {
+    "name": "knee_passive_three",
+    "description": "Three passive knee flexion-extensions, 60-80 deg, about 17 s",
+    "robot": "upv_lab_config1",
+    "exercises": [{
+        "exercise": "knee_flexion_extension", "mode": "passive",
+        "parameters": {"knee_min_deg": 60.0, "knee_max_deg": 80.0, "speed_deg_s": 10.0,
+                       "repetitions": 3, "warmup_repetitions": 0, "pause_s": 0.5,
+                       "settle_s": 1.0},
+        "progression": {"knee_max_deg": {"step": 5.0, "max": 90.0}},
+    }],
+}  # fmt: skip
+"""A program the therapist adds: long enough to watch, measure and picture while it runs
+(the short one is over in about 8 s, less than a loaded machine takes for all that)."""
+PATIENT = "P-0101"
+THERAPIST = "therapist.ana"
+THERAPIST_PASSWORD = "knee-and-ankle-2024"
+FRAME_RATE_MIN_HZ = 20.0
+STOP_LATENCY_MAX_MS = 50.0
+START_TIMEOUT_MS = 30_000
+PLOTS = ("knee-plot", "force-plot", "error-plot")
+
+expect.set_options(timeout=10_000)
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleServer]:
+    """A console serving a new database on a free loopback port, stopped after the module."""
+    folder = tmp_path_factory.mktemp("console")
+    db = folder / "clinic.db"
+    user, password = initialise_console(db)
+    server = ConsoleServer(db=db, port=free_port(), log=folder / "console.log", user=user,
+                           password=password)  # fmt: skip
+    server.start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    """Debian's Chromium, headless."""
+    with sync_playwright() as playwright:
+        launched = playwright.chromium.launch(
+            executable_path=chromium_executable(), args=["--no-sandbox"]
+        )
+        yield launched
+        launched.close()
+
+
+@pytest.fixture(scope="module")
+def engineer(browser: Browser, console: ConsoleServer) -> Iterator[BrowserContext]:
+    """The engineer's browser (its cookies), logged in by the second test."""
+    context = browser.new_context(viewport=VIEWPORT, base_url=console.url)
+    yield context
+    context.close()
+
+
+@pytest.fixture(scope="module")
+def page(engineer: BrowserContext) -> Page:
+    """The engineer's console tab, kept from test to test."""
+    return engineer.new_page()
+
+
+@pytest.fixture(scope="module")
+def therapist(browser: Browser, console: ConsoleServer) -> Iterator[dict]:
+    """The therapist's browser and tab (made by the settings test), and what the runs left:
+    ``context``, ``page``, ``sessions`` (how each run ended -> its session id)."""
+    made: dict = {"sessions": {}}
+    yield made
+    if "context" in made:
+        made["context"].close()
+
+
+def log_in(page: Page, user: str, password: str) -> None:
+    """Fill and send the login form."""
+    page.goto("/login")
+    page.get_by_test_id("login-user").fill(user)
+    page.get_by_test_id("login-password").fill(password)
+    page.get_by_test_id("login-submit").click()
+
+
+def counters(page: Page) -> dict:
+    """The page's ``window.rehabpm`` counters (frames3d, framesPlot, lastStopClickMs)."""
+    return page.evaluate("() => ({...window.rehabpm})")
+
+
+def frame_rates(page: Page, window_ms: float = 1000.0) -> tuple[float, float]:
+    """The 3D view's and the plots' frame rates (Hz) counted in the page over ``window_ms``."""
+    counted = page.evaluate(
+        """async (windowMs) => {
+            const a = {...window.rehabpm}, t0 = performance.now();
+            await new Promise((done) => setTimeout(done, windowMs));
+            const b = {...window.rehabpm}, s = (performance.now() - t0) / 1000;
+            return [(b.frames3d - a.frames3d) / s, (b.framesPlot - a.framesPlot) / s];
+        }""",
+        window_ms,
+    )
+    return float(counted[0]), float(counted[1])
+
+
+def pixels(png: bytes) -> np.ndarray:
+    """A PNG's pixels, (height, width, 3) uint8."""
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def start_run(page: Page, program: str = PROGRAM) -> None:
+    """Select the patient and ``program`` and press start; wait until the run goes."""
+    page.get_by_test_id("patient-select").select_option(PATIENT)
+    page.get_by_test_id("program-select").select_option(program)
+    started = time.perf_counter()
+    page.get_by_test_id("session-start").click()
+    # The runner's process starts, builds the twin and the loop, then waits for the console.
+    expect(page.get_by_test_id("run-state")).to_have_text("running", timeout=START_TIMEOUT_MS)
+    print(f"\nconsole: start to running {time.perf_counter() - started:.1f} s")
+
+
+def test_a_wrong_password_is_refused(browser: Browser, console: ConsoleServer) -> None:
+    context = browser.new_context(viewport=VIEWPORT, base_url=console.url)
+    tab = context.new_page()
+    log_in(tab, console.user, console.password + "x")
+    expect(tab.get_by_test_id("login-error")).to_be_visible()
+    expect(tab.get_by_test_id("login-submit")).to_be_visible()
+    assert tab.url.split("?")[0].endswith("/login")
+    assert tab.get_by_test_id("view-therapist").count() == 0
+    context.close()
+
+
+def test_the_engineer_logs_in_with_the_one_time_password(
+    page: Page, console: ConsoleServer
+) -> None:
+    page.goto("/login")
+    page.get_by_test_id("login-user").fill(console.user)
+    screenshot(page, "login")
+    log_in(page, console.user, console.password)
+    expect(page.get_by_test_id("user")).to_contain_text(f"{console.user} (engineer)")
+    expect(page.get_by_test_id("logout")).to_be_visible()
+    assert not page.url.split("?")[0].endswith("/login")
+
+
+def test_a_patient_needs_consent_and_is_then_selectable(page: Page) -> None:
+    page.get_by_test_id("patient-new").click()
+    page.get_by_test_id("patient-code").fill(PATIENT)
+    page.get_by_test_id("patient-mass").fill("71.5")
+    page.get_by_test_id("patient-save").click()
+    expect(page.get_by_test_id("patient-error")).to_contain_text("consent")
+    page.get_by_test_id("patient-consent").check()
+    page.get_by_test_id("patient-save").click()
+    chooser = page.get_by_test_id("patient-select")
+    expect(chooser).to_have_value(PATIENT)
+    expect(chooser.locator(f'option[value="{PATIENT}"]')).to_have_count(1)
+    expect(page.get_by_test_id("patient-info")).to_contain_text("71.5 kg")
+
+
+def test_a_therapist_cannot_change_the_robot_settings(
+    page: Page, browser: Browser, console: ConsoleServer, therapist: dict
+) -> None:
+    page.goto("/settings")
+    page.get_by_test_id("account-username").fill(THERAPIST)
+    page.get_by_test_id("account-role").select_option("therapist")
+    page.get_by_test_id("account-create").click()
+    status = page.get_by_test_id("account-status")
+    expect(status).to_contain_text("one-time password: ")
+    one_time = status.inner_text().rsplit("one-time password: ", 1)[1].strip()
+    expect(page.get_by_test_id("accounts")).to_contain_text(THERAPIST)
+
+    context = browser.new_context(viewport=VIEWPORT, base_url=console.url)
+    tab = context.new_page()
+    log_in(tab, THERAPIST, one_time)
+    expect(tab.get_by_test_id("user")).to_contain_text(f"{THERAPIST} (therapist)")
+    tab.get_by_test_id("password-new").fill(THERAPIST_PASSWORD)  # the one-time one, changed
+    tab.get_by_test_id("password-current").fill(one_time)
+    tab.get_by_test_id("password-save").click()
+    expect(tab.locator("#password-status")).to_have_text("Changed.")
+    assert tab.get_by_test_id("view-settings").count() == 0
+    assert tab.get_by_test_id("settings-robot").count() == 0
+    refused = tab.goto("/settings")
+    assert refused is not None and refused.status == 403
+    expect(tab.get_by_test_id("forbidden")).to_be_visible()
+    assert tab.get_by_test_id("settings-robot").count() == 0
+    assert tab.get_by_test_id("settings-save").count() == 0
+    tab.goto("/")
+    status_code = tab.evaluate(
+        """async () => {
+            const csrf = document.querySelector('meta[name="csrf-token"]').content;
+            const response = await fetch("/api/settings", {
+                method: "POST", body: JSON.stringify({robot: "paper"}),
+                headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf},
+            });
+            return response.status;
+        }"""
+    )
+    assert status_code == 403
+    therapist["context"], therapist["page"] = context, tab
+
+    # The engineer's change of the same setting goes through, and stays after a reload.
+    page.goto("/settings")
+    expect(page.get_by_test_id("settings-seed")).not_to_have_value("")
+    page.get_by_test_id("settings-robot").select_option("upv_lab_config1")
+    page.get_by_test_id("settings-save").click()
+    expect(page.get_by_test_id("settings-status")).to_have_text("Saved.")
+    page.reload()
+    expect(page.get_by_test_id("settings-robot")).to_have_value("upv_lab_config1")
+    screenshot(page, "settings")
+
+
+def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
+    """The fraction of pixels that differ between two pictures of the same element."""
+    assert a.shape == b.shape
+    return float(np.mean(np.any(a != b, axis=2)))
+
+
+def plot_pixels(page: Page) -> dict[str, np.ndarray]:
+    """The live plots' canvases as drawn now (their PNG from the page), (h, w, 3) uint8 each."""
+    drawn = page.evaluate(
+        "(names) => names.map((name) => "
+        "document.querySelector(`[data-testid=\"${name}\"]`).toDataURL('image/png'))",
+        list(PLOTS),
+    )
+    return {
+        name: pixels(base64.b64decode(url.split(",", 1)[1]))
+        for name, url in zip(PLOTS, drawn, strict=True)
+    }
+
+
+def stop_event(page: Page) -> tuple[float, dict]:
+    """Wait for the run's category 1 stop in ``safety-events``; return its click-to-event
+    latency (ms: the event's wall time minus the page's last STOP) and its attributes."""
+    event = page.locator('[data-testid="safety-event"][data-category="1"]').first
+    expect(event).to_be_visible()
+    attributes = event.evaluate("(e) => ({...e.dataset, text: e.textContent})")
+    click_ms = counters(page)["lastStopClickMs"]
+    assert click_ms, "the page noted no STOP"
+    return float(attributes["wallMs"]) - float(click_ms), attributes
+
+
+def finished_session(page: Page, timeout_s: float = 30.0) -> int:
+    """Wait until the run is over; return its session's id."""
+    expect(page.get_by_test_id("run-state")).to_have_text("finished", timeout=timeout_s * 1000)
+    run = counters(page)["live"]["run"]
+    assert run["result"] is not None and run["error"] is None, run
+    return int(run["session_id"])
+
+
+def wait_for_run_time(page: Page, time_s: float) -> None:
+    """Wait until the live feed shows the run's clock past ``time_s`` (s)."""
+    page.wait_for_function(
+        "(t) => window.rehabpm.live && window.rehabpm.live.t > t", arg=time_s, timeout=20_000
+    )
+
+
+def test_the_stop_button_stops_a_run_within_50_ms(therapist: dict) -> None:
+    tab = therapist["page"]
+    start_run(tab)
+    wait_for_run_time(tab, 1.6)  # the knee moves (after the program's 1 s settle)
+    tab.get_by_test_id("estop").click()
+    latency_ms, event = stop_event(tab)
+    print(f"\nconsole: STOP click to category 1 event {latency_ms:.1f} ms ({event['text']})")
+    assert event["code"] == "OPERATOR_STOP"
+    assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
+    therapist["sessions"]["estop"] = finished_session(tab)
+    # After the run its events are the database's: the same stop at the same time.
+    stored_ms, stored = stop_event(tab)
+    assert stored["code"] == "OPERATOR_STOP"
+    assert abs(stored_ms - latency_ms) <= 2.0
+    tab.get_by_test_id("safety-events").scroll_into_view_if_needed()
+    screenshot(tab, "safety-events")
+
+
+def test_the_escape_key_stops_a_run_within_50_ms(therapist: dict) -> None:
+    tab = therapist["page"]
+    start_run(tab)
+    assert tab.locator('[data-testid="safety-event"][data-category="1"]').count() == 0
+    tab.keyboard.press("Escape")
+    latency_ms, event = stop_event(tab)
+    print(f"\nconsole: Escape to category 1 event {latency_ms:.1f} ms")
+    assert event["code"] == "OPERATOR_STOP"
+    assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
+    therapist["sessions"]["escape"] = finished_session(tab)
+
+
+def test_the_stopped_sessions_are_in_the_history_after_a_reload(therapist: dict) -> None:
+    tab = therapist["page"]
+    assert therapist["sessions"], "no run was stopped"
+    tab.reload()
+    expect(tab.get_by_test_id("history-row")).to_have_count(len(therapist["sessions"]))
+    for session_id in therapist["sessions"].values():
+        row = tab.locator(f'[data-testid="history-row"][data-session-id="{session_id}"]')
+        expect(row).to_contain_text("stopped")
+        expect(row).to_contain_text(PATIENT)
+        expect(row).to_contain_text(THERAPIST)
+    first = next(iter(therapist["sessions"].values()))
+    row = tab.locator(f'[data-testid="history-row"][data-session-id="{first}"]')
+    with tab.expect_navigation():
+        row.get_by_test_id("history-report").click()
+    assert tab.url.endswith(f"/sessions/{first}/report")
+    body = tab.locator("body")
+    expect(body).to_contain_text(PATIENT)
+    expect(body).to_contain_text(PROGRAM)
+    expect(body).to_contain_text("OPERATOR_STOP")
+    tab.go_back()
+    expect(tab.get_by_test_id("history-row")).to_have_count(len(therapist["sessions"]))
+
+
+def test_a_therapist_adds_a_program(therapist: dict) -> None:
+    tab = therapist["page"]
+    answer = tab.evaluate(
+        """async (program) => {
+            const csrf = document.querySelector('meta[name="csrf-token"]').content;
+            const response = await fetch("/api/programs", {
+                method: "POST", body: JSON.stringify(program),
+                headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf},
+            });
+            return [response.status, await response.json()];
+        }""",
+        LONGER,
+    )
+    assert answer[0] == 201, answer
+    assert answer[1]["exercises"][0]["parameters"]["repetitions"] == 3
+    tab.reload()
+    chooser = tab.get_by_test_id("program-select")
+    expect(chooser.locator(f'option[value="{LONGER["name"]}"]')).to_have_count(1)
+    expect(chooser.locator(f'option[value="{PROGRAM}"]')).to_have_count(1)
+
+
+def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
+    tab = therapist["page"]
+    patient_tab = therapist["context"].new_page()  # the patient's screen, beside the therapist's
+    patient_tab.goto("/patient-view")
+    therapist["patient_page"] = patient_tab
+    start_run(tab, LONGER["name"])
+    wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
+    view = tab.get_by_test_id("robot-view")
+    before, plots_before = view.screenshot(), plot_pixels(tab)
+    rate_3d_hz, rate_plot_hz = frame_rates(tab)  # and 1 s of motion between the pictures
+    after, plots_after = view.screenshot(), plot_pixels(tab)
+    changed = {"robot-view": changed_fraction(pixels(before), pixels(after))}
+    for name in PLOTS:
+        changed[name] = changed_fraction(plots_before[name], plots_after[name])
+    print(f"\nconsole: 3D view {rate_3d_hz:.1f} Hz, plots {rate_plot_hz:.1f} Hz; pixels changed "
+          + ", ".join(f"{k} {100 * v:.1f}%" for k, v in changed.items()))  # fmt: skip
+    expect(tab.get_by_test_id("run-state")).to_have_text("running")
+    assert rate_3d_hz >= FRAME_RATE_MIN_HZ
+    assert rate_plot_hz >= FRAME_RATE_MIN_HZ
+    for name, fraction in changed.items():
+        assert fraction > 0.002, name  # the platform and the leg moved, the curves grew
+
+
+def test_the_console_answers_while_the_run_goes(therapist: dict) -> None:
+    other = therapist["context"].new_page()
+    started = time.perf_counter()
+    other.goto("/")
+    expect(other.get_by_test_id("history-row").first).to_be_visible()
+    load_s = time.perf_counter() - started
+    print(f"\nconsole: the history loaded in {1000 * load_s:.0f} ms during the run")
+    expect(other.get_by_test_id("run-state")).to_have_text("running")
+    other.close()
+    assert load_s < 1.0
+    # The patient's view follows the same run: their effort, and the target when one is asked.
+    patient_tab = therapist["patient_page"]
+    expect(patient_tab.get_by_test_id("run-state")).to_have_text("running")
+    actual = patient_tab.get_by_test_id("effort-actual")
+    expect(actual).not_to_have_attribute("data-value", "")
+    assert float(actual.get_attribute("data-value")) >= 0.0
+    expect(patient_tab.get_by_test_id("effort-target")).to_be_attached()
+    wait_for_run_time(therapist["page"], 3.5)  # the plots have a curve to show
+    screenshot(patient_tab, "patient-view")
+    screenshot(therapist["page"], "therapist-run")
+
+
+def test_a_run_that_goes_to_its_end_is_completed_in_the_history(therapist: dict) -> None:
+    tab = therapist["page"]
+    therapist.pop("patient_page").close()
+    session_id = finished_session(tab)
+    therapist["sessions"]["completed"] = session_id
+    assert tab.locator('[data-testid="safety-event"][data-category="1"]').count() == 0
+    tab.reload()
+    row = tab.locator(f'[data-testid="history-row"][data-session-id="{session_id}"]')
+    expect(row).to_contain_text("completed")
+    expect(tab.get_by_test_id("history-row")).to_have_count(3)
+    tab.get_by_test_id("patient-select").select_option(PATIENT)  # its progress plot
+    tab.get_by_test_id("history").scroll_into_view_if_needed()
+    screenshot(tab, "history")
