@@ -25,8 +25,8 @@ def _print_account(created: tuple[str, str] | None) -> None:
     username, password = created
     # One value a line, so that a script (or a test) reads them back.
     stdout.print("created the engineer account; its one-time password is shown only now:")
-    stdout.print(f"  username: {username}", markup=False, highlight=False)
-    stdout.print(f"  password: {password}", markup=False, highlight=False)
+    stdout.print(f"  username: {username}", markup=False, highlight=False, soft_wrap=True)
+    stdout.print(f"  password: {password}", markup=False, highlight=False, soft_wrap=True)
 
 
 def console(
@@ -93,7 +93,7 @@ def console(
         database = open_database(db or os.environ.get("REHABPM_DB"))
         created = initialise(database)
     if init:
-        stdout.print(f"database: {database.url}", markup=False, highlight=False)
+        stdout.print(f"database: {database.url}", markup=False, highlight=False, soft_wrap=True)
         _print_account(created)
         database.close()
         return
@@ -115,7 +115,7 @@ def _serve(database, settings, host: str, port: int) -> None:
     scheme = "https" if settings.secure else "http"
     shown = f"[{host}]" if ":" in host else host
     stdout.print(f"rehabpm console: {scheme}://{shown}:{port}/  (database {database.url})",
-                 markup=False, highlight=False)  # fmt: skip
+                 markup=False, highlight=False, soft_wrap=True)  # fmt: skip
     tls = {}
     if settings.tls is not None:
         tls = {"ssl_certfile": str(settings.tls.certfile), "ssl_keyfile": str(settings.tls.keyfile)}

@@ -207,39 +207,53 @@ def _program_json(program: Any) -> dict:
     }  # fmt: skip
 
 
-def _sessions(db: Database, code: str | None = None, session_id: int | None = None) -> list:
-    """The sessions (newest first) as the history lists them, with their exercises."""
+def _sessions(
+    db: Database, code: str | None = None, session_id: int | None = None, *, full: bool = False
+) -> list:
+    """The sessions (newest first, at most 200) as the history lists them; ``full`` adds
+    their settings, exercises (metrics, parameters) and safety events."""
     from sqlalchemy import select
+    from sqlalchemy.orm import joinedload, selectinload
 
     from rehabpm.sessions.models import PatientRecord, SessionRecord
 
     with db.session() as session:
-        query = select(SessionRecord).order_by(SessionRecord.id.desc())
+        query = (
+            select(SessionRecord)
+            .options(joinedload(SessionRecord.patient), joinedload(SessionRecord.program))
+            .order_by(SessionRecord.id.desc())
+        )
+        if full:
+            query = query.options(
+                selectinload(SessionRecord.exercises), selectinload(SessionRecord.events)
+            )
         if code is not None:
             query = query.join(PatientRecord).where(PatientRecord.code == code)
         if session_id is not None:
             query = query.where(SessionRecord.id == session_id)
         out = []
         for record in session.scalars(query.limit(200)):
-            out.append({
+            item = {
                 "id": record.id, "patient": record.patient.code,
                 "program": record.program.name, "operator": record.operator,
                 "started_at": _iso(record.started_at), "ended_at": _iso(record.ended_at),
                 "status": record.status, "stop_reason": record.stop_reason,
-                "notes": record.notes, "settings": record.settings,
-                "exercises": [
+                "notes": record.notes, "report": f"/sessions/{record.id}/report",
+            }  # fmt: skip
+            if full:
+                item["settings"] = record.settings
+                item["exercises"] = [
                     {"position": e.position, "exercise": e.exercise, "mode": e.mode,
                      "status": e.status, "metrics": e.metrics, "parameters": e.parameters}
                     for e in record.exercises
-                ],
-                "events": [
+                ]  # fmt: skip
+                item["events"] = [
                     {"code": e.code, "reaction": e.reaction, "stop_category": e.stop_category,
                      "message": e.message, "time_s": e.time_s,
                      "wall_time_s": e.wall_time.timestamp() if e.wall_time else None}
                     for e in record.events
-                ],
-                "report": f"/sessions/{record.id}/report",
-            })  # fmt: skip
+                ]  # fmt: skip
+            out.append(item)
         return out
 
 
@@ -560,7 +574,7 @@ def create_app(
     @app.get("/api/sessions/{session_id}")
     def session_get(request: Request, session_id: int) -> dict:
         _login(request)
-        found = _sessions(db, session_id=session_id)
+        found = _sessions(db, session_id=session_id, full=True)
         if not found:
             raise HTTPException(status_code=404, detail=f"no session {session_id}")
         return _finite(found[0])
@@ -672,6 +686,8 @@ def create_app(
         wanted["builder"] = await run_in_threadpool(_idle_scene, None)
         listener = asyncio.create_task(listen())
         seq = 0
+        loop = asyncio.get_running_loop()
+        due = loop.time()
         try:
             while not listener.done():
                 if registry.get(login.sid) is None:  # logged out meanwhile
@@ -680,7 +696,11 @@ def create_app(
                 message = runs.live_message(seq, idle_scene=wanted["builder"])
                 seq = message["seq"]
                 await websocket.send_text(json.dumps(_finite(message), allow_nan=False))
-                await asyncio.sleep(LIVE_PERIOD_S if runs.active else LIVE_PERIOD_IDLE_S)
+                # On a fixed schedule (the work of a message does not slow the rate);
+                # late by more than a period: start again from now.
+                due = max(due + (LIVE_PERIOD_S if runs.active else LIVE_PERIOD_IDLE_S),
+                          loop.time())  # fmt: skip
+                await asyncio.sleep(due - loop.time())
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:

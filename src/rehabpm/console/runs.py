@@ -41,6 +41,7 @@ from rehabpm.components.safety_events import SafetyMode
 from rehabpm.console.link import LIVE_COLUMNS, OperatorChannel
 from rehabpm.console.runner import DB_ENV
 from rehabpm.console.scene import SceneBuilder
+from rehabpm.rt.realtime import RealtimeSetup
 
 __all__ = [
     "HISTORY_SAMPLES",
@@ -53,10 +54,16 @@ __all__ = [
 DEFAULT_ROBOT = "upv_lab_config1"
 HEARTBEAT_PERIOD_S = 0.1
 """The heartbeat's period (10 Hz; the loop holds after 0.5 s without one)."""
+HEARTBEAT_PRIORITY = 10
+"""``SCHED_FIFO`` priority of the heartbeat's thread: above every normal task, below the
+loop's (80, ``deployments/interaction.toml``) and its helpers'."""
 WATCH_PERIOD_S = 0.02
 """How often the watcher drains the live ring (50 Hz: the rate the loop publishes at)."""
 HISTORY_SAMPLES = 3000
 """Samples kept for the plots (60 s at 50 Hz)."""
+LOOP_SILENT_S = 0.5
+"""No live row for this long: the exercise's loop has ended (it publishes at 50 Hz, paused
+or not)."""
 START_TIMEOUT_S = 90.0
 """How long the runner may take to make its channel (imports, database) before the start
 is given up."""
@@ -115,6 +122,9 @@ class _Run:
     stop_requested: str | None = None  # "end" | "estop"
     stop_requested_monotonic_s: float | None = None
     last_row: np.ndarray | None = None
+    last_row_monotonic_s: float = 0.0
+    heartbeat_gap_max_s: float = 0.0
+    heartbeat_scheduling: str = ""
     rows: int = 0
     done: threading.Event = field(default_factory=threading.Event)
 
@@ -141,6 +151,8 @@ class _Run:
             "stop_requested": self.stop_requested,
             "started_wall_s": self.started_wall_s,
             "rows": self.rows,
+            "heartbeat_gap_max_s": self.heartbeat_gap_max_s,
+            "heartbeat_scheduling": self.heartbeat_scheduling,
             "result": self.result,
             "error": self.error,
         }
@@ -412,10 +424,20 @@ class RunManager:
     # -- the threads ---------------------------------------------------------------------
 
     def _heartbeat(self, run: _Run) -> None:
+        # A normal-class thread of a busy console waited up to 0.5 s for the CPU and the
+        # GIL on this 2-CPU machine under load (the loop's timeout): SCHED_FIFO (below the
+        # loop's priority, on any CPU) makes it run as soon as it wakes, when allowed.
+        setup = RealtimeSetup(priority=HEARTBEAT_PRIORITY, cpu=None, lock_memory=False)
+        run.heartbeat_scheduling = setup.apply_scheduling()["sched_fifo"]["detail"]
+        last = None
         while not run.done.wait(HEARTBEAT_PERIOD_S):
             channel = run.channel
             if channel is not None:
                 channel.heartbeat()
+                now = time.monotonic()
+                if last is not None:
+                    run.heartbeat_gap_max_s = max(run.heartbeat_gap_max_s, now - last)
+                last = now
 
     def _watch(self, run: _Run) -> None:
         try:
@@ -461,6 +483,12 @@ class RunManager:
             rows = channel.read_live()
             if rows.shape[0]:
                 self._take(run, rows)
+                run.last_row_monotonic_s = time.monotonic()
+            elif (
+                run.state in (RunState.RUNNING, RunState.PAUSED, RunState.STOPPING)
+                and time.monotonic() - run.last_row_monotonic_s > LOOP_SILENT_S
+            ):
+                run.state = RunState.BETWEEN  # the loop ended; the runner stores its results
             if exited:
                 return
             time.sleep(WATCH_PERIOD_S)
