@@ -389,12 +389,22 @@ def test_the_console_answers_while_the_run_goes(therapist: dict) -> None:
     other = therapist["context"].new_page()
     started = time.perf_counter()
     other.goto("/")
-    expect(other.get_by_test_id("history-row").first).to_be_visible()
-    load_s = time.perf_counter() - started
-    print(f"\nconsole: the history loaded in {1000 * load_s:.0f} ms during the run")
+    # From the navigation's start (the page's clock origin) to the first row of the history.
+    shown_ms = other.evaluate(
+        """() => new Promise((done) => {
+            const found = () => document.querySelector('[data-testid="history-row"]');
+            if (found()) { done(performance.now()); return; }
+            new MutationObserver((_, observer) => {
+                if (found()) { observer.disconnect(); done(performance.now()); }
+            }).observe(document.body, {childList: true, subtree: true});
+        })"""
+    )
+    waited_s = time.perf_counter() - started
+    print(f"\nconsole: the history shown {shown_ms:.0f} ms after the navigation's start, during "
+          f"the run ({1000 * waited_s:.0f} ms with the test's own calls)")  # fmt: skip
+    assert shown_ms < 1000.0
     expect(other.get_by_test_id("run-state")).to_have_text("running")
     other.close()
-    assert load_s < 1.0
     # The patient's view follows the same run: their effort, and the target when one is asked.
     patient_tab = therapist["patient_page"]
     expect(patient_tab.get_by_test_id("run-state")).to_have_text("running")
@@ -402,9 +412,10 @@ def test_the_console_answers_while_the_run_goes(therapist: dict) -> None:
     expect(actual).not_to_have_attribute("data-value", "")
     assert float(actual.get_attribute("data-value")) >= 0.0
     expect(patient_tab.get_by_test_id("effort-target")).to_be_attached()
-    wait_for_run_time(therapist["page"], 3.5)  # the plots have a curve to show
-    screenshot(patient_tab, "patient-view")
+    wait_for_run_time(therapist["page"], 6.0)  # the plots have a curve to show
+    therapist["page"].evaluate("() => window.scrollTo(0, 0)")
     screenshot(therapist["page"], "therapist-run")
+    screenshot(patient_tab, "patient-view")
 
 
 def test_a_run_that_goes_to_its_end_is_completed_in_the_history(therapist: dict) -> None:
@@ -418,5 +429,5 @@ def test_a_run_that_goes_to_its_end_is_completed_in_the_history(therapist: dict)
     expect(row).to_contain_text("completed")
     expect(tab.get_by_test_id("history-row")).to_have_count(3)
     tab.get_by_test_id("patient-select").select_option(PATIENT)  # its progress plot
-    tab.get_by_test_id("history").scroll_into_view_if_needed()
-    screenshot(tab, "history")
+    expect(tab.get_by_test_id("history-row")).to_have_count(3)  # the progress plot drawn
+    screenshot(tab.get_by_test_id("history").locator("xpath=ancestor::section[1]"), "history")
