@@ -28,6 +28,7 @@ from rehabpm.console.app import COOKIE
 from rehabpm.recording.reader import read_arrays
 from rehabpm.sessions.audit import audit_entries
 from rehabpm.sessions.db import open_database
+from rehabpm.sessions.patients import patient_model
 from rehabpm.sessions.runner import get_session
 from test_console_security import free_port, log_in
 
@@ -245,6 +246,28 @@ def test_pause_resume_and_the_stop_button(console):
     assert shown and shown[0]["stop_category"] == 1
     actions = [e.action for e in audit_entries(db, limit=30)]
     assert {"session.pause", "session.resume", "session.estop", "session.start"} <= set(actions)
+
+
+def test_the_range_of_motion_is_calibrated_and_accepted_from_the_console(console):
+    _, db, http = console
+    assert http.post("/api/patients", json={"code": "P-0003", "consent": True,
+                                            "base": "post_surgery_knee"}).is_success  # fmt: skip
+    started = http.post("/api/patients/P-0003/calibrate")
+    assert started.status_code == 202 and started.json()["kind"] == "calibration"
+    busy = http.post("/api/sessions", json={"patient": "P-0001", "program": PROGRAM})
+    assert busy.status_code == 409  # one run at a time
+    run = wait_for(http, lambda r: r["state"] in ("finished", "failed"))
+    assert run["state"] == "finished", run
+    measured = run["result"]["calibration"]
+    low, high = measured["measured_min_deg"], measured["measured_max_deg"]
+    print(f"calibration: knee {low:.1f} .. {high:.1f} deg measured from the console's run")
+    assert measured["accepted"] is False and high - low > 10.0  # the therapist moved it
+    accepted = http.post(f"/api/calibrations/{measured['id']}/accept")
+    assert accepted.status_code == 200 and accepted.json()["accepted"] is True
+    patient = http.get("/api/patients/P-0003").json()
+    assert [(c["id"], c["accepted"]) for c in patient["calibrations"]] == [(measured["id"], True)]
+    knee = patient_model(db, "P-0003").range_of_motion
+    assert np.degrees([knee.min_rad[1], knee.max_rad[1]]) == pytest.approx([low, high])
 
 
 def _alive(pid: int) -> bool:

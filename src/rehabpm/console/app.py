@@ -456,7 +456,9 @@ def create_app(
     def therapist_view(request: Request) -> Response:
         login = _login(request)
         account = accounts.get_account(db, login.username)
-        return page(request, "index.html", bases=_bases(), data={
+        # The history is in the page itself (shown before any script runs); the script
+        # refreshes it when a run ends.
+        return page(request, "index.html", bases=_bases(), history=_sessions(db), data={
             "user": login.username, "role": login.role,
             "must_change_password": bool(account and account.must_change_password),
         })  # fmt: skip
@@ -616,13 +618,18 @@ def create_app(
         return run
 
     @app.post("/api/run/estop")
-    def run_estop(request: Request) -> dict:
+    async def run_estop(request: Request) -> dict:
+        # On the event loop itself, not the thread pool: the stop is a write into shared
+        # memory, and a hand-over to a worker thread costs two thread wake-ups on a
+        # loaded machine. First the stop, then the record of it (a database write).
         _login(request)
-        requested = runs.estop()  # first the stop, then the record of it
+        requested = runs.estop()
         run = runs.describe()
-        note(request, "session.estop", run.get("patient") or "",
-             {"session_id": run.get("session_id"), "requested_monotonic_s": requested})  # fmt: skip
-        return {**run, "requested_monotonic_s": requested}
+        await run_in_threadpool(
+            note, request, "session.estop", run.get("patient") or "",
+            {"session_id": run.get("session_id"), "requested_monotonic_s": requested},
+        )  # fmt: skip
+        return _finite({**run, "requested_monotonic_s": requested})
 
     # -- the API: the engineer's --------------------------------------------------------
 

@@ -22,6 +22,7 @@ waits for the run.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -383,12 +384,19 @@ class RunManager:
 
     def live_message(self, after_seq: int, *, idle_scene: SceneBuilder | None = None) -> dict:
         """One message of the live feed: the samples after ``after_seq``, the latest values,
-        the scene, the run's state and events (module docstring of :mod:`.app`)."""
+        the scene, the run's state and events (module docstring of :mod:`.app`).
+
+        The scene is the run's robot and leg at the last pose the loop published (where a
+        finished run left the robot too); before a run, or for another patient than the
+        last run's, ``idle_scene`` (default: the settings' robot alone) at its home pose.
+        """
         with self._lock:
             run = self._run
-            samples = [s for s in self._samples if s[0] > after_seq]
             seq = self._seq
-        columns = list(zip(*samples, strict=True)) if samples else [[]] * 9
+            first = seq - len(self._samples) + 1  # the samples' numbers are consecutive
+            samples = list(itertools.islice(self._samples, max(after_seq + 1 - first, 0), None))
+            latest = self._samples[-1] if self._samples else None
+        columns = list(zip(*samples, strict=True)) if samples else [[]] * 10
         message: dict[str, Any] = {
             "type": "live",
             "wall_time_s": time.time(),
@@ -402,23 +410,22 @@ class RunManager:
             },
             "events": self.events(),
         }
-        row = run.last_row if run is not None and run.active else None
-        if run is not None and run.active and row is not None:
-            scene = run.scene.scene(row[_POSE])
-        elif run is not None and run.active:
-            scene = run.scene.scene()
+        row = None if run is None else run.last_row
+        idle_leg = None if idle_scene is None or idle_scene.leg is None else idle_scene.leg
+        same_patient = idle_leg is None or (
+            run is not None and idle_leg.patient.code == run.patient
+        )
+        if run is not None and (run.active or (row is not None and same_patient)):
+            scene = run.scene.scene(None if row is None else row[_POSE])
         else:
             scene = (idle_scene or self.scene_builder(self.settings_robot(), None)).scene()
         message["scene"] = scene.to_json()
-        if samples:
-            last = samples[-1]
+        if latest is not None and run is not None:
             message.update({
-                "t": last[1], "knee_deg": last[2], "error_mm": last[6],
-                "force": {"norm_n": last[3], "fx_n": last[4], "fz_n": last[5]},
-                "effort": {"actual": last[7], "target": last[8], "unit": last[9]},
+                "t": latest[1], "knee_deg": latest[2], "error_mm": latest[6],
+                "force": {"norm_n": latest[3], "fx_n": latest[4], "fz_n": latest[5]},
+                "effort": {"actual": latest[7], "target": latest[8], "unit": latest[9]},
             })  # fmt: skip
-        elif row is not None:
-            message["effort"] = {"actual": None, "target": None, "unit": "N"}
         return message
 
     # -- the threads ---------------------------------------------------------------------

@@ -307,7 +307,7 @@
         const row = document.createElement("tr");
         row.setAttribute("data-testid", "history-row");
         row.dataset.sessionId = String(s.id);
-        const cells = [String(s.id), new Date(s.started_at).toLocaleString(), s.patient, s.program, s.operator,
+        const cells = [String(s.id), `${s.started_at.slice(0, 19).replace("T", " ")} UTC`, s.patient, s.program, s.operator,
           s.status + (s.stop_reason ? `: ${s.stop_reason}` : "")];
         for (const value of cells) { const td = document.createElement("td"); td.textContent = value; row.appendChild(td); }
         const td = document.createElement("td"), link = document.createElement("a");
@@ -466,7 +466,8 @@
       } catch (error) { text($("password-status"), error.message); }
     });
 
-    Promise.all([loadPrograms(), loadPatients(), loadHistory()]).catch((e) => setError(e.message));
+    // The history came with the page; it is loaded again when a run ends.
+    Promise.all([loadPrograms(), loadPatients()]).catch((e) => setError(e.message));
   }
 
   // -- the patient's view -------------------------------------------------------------------------
