@@ -120,8 +120,10 @@ def _serve(database, settings, host: str, port: int) -> None:
     if settings.tls is not None:
         tls = {"ssl_certfile": str(settings.tls.certfile), "ssl_keyfile": str(settings.tls.keyfile)}
     try:
+        # A live feed stays open: shutting down waits for it 3 s at most; then the app's
+        # shutdown stops a run that goes (category 1) before the heartbeat ends.
         uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
-                    **tls)  # fmt: skip
+                    timeout_graceful_shutdown=3, **tls)  # fmt: skip
     except OSError as exc:  # the port is taken, the address not ours
         print_error(f"{host}:{port}: {exc.strerror or exc}")
         raise typer.Exit(EXIT_ERROR) from None
