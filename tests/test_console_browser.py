@@ -264,13 +264,34 @@ def plot_pixels(page: Page) -> dict[str, np.ndarray]:
 
 def stop_event(page: Page) -> tuple[float, dict]:
     """Wait for the run's category 1 stop in ``safety-events``; return its click-to-event
-    latency (ms: the event's wall time minus the page's last STOP) and its attributes."""
+    latency (ms: the event's wall time minus the page's last STOP) and its attributes, with
+    ``request_ms`` and ``answer_ms``: when the stop's request left the page and when its
+    answer came, after the click (ms; None without the browser's resource timing)."""
     event = page.locator('[data-testid="safety-event"][data-category="1"]').first
     expect(event).to_be_visible()
     attributes = event.evaluate("(e) => ({...e.dataset, text: e.textContent})")
     click_ms = counters(page)["lastStopClickMs"]
     assert click_ms, "the page noted no STOP"
+    timing = page.evaluate(
+        """(click) => {
+            const sent = performance.getEntriesByType("resource")
+                .filter((e) => e.name.endsWith("/api/run/estop")).pop();
+            if (!sent) return [null, null];
+            const wall = (t) => performance.timeOrigin + t - click;
+            return [wall(sent.requestStart || sent.startTime), wall(sent.responseEnd)];
+        }""",
+        click_ms,
+    )
+    attributes["request_ms"], attributes["answer_ms"] = timing
     return float(attributes["wallMs"]) - float(click_ms), attributes
+
+
+def stop_timing(latency_ms: float, event: dict) -> str:
+    """How the stop's latency splits: the request sent, the event, the answer (ms)."""
+    if event["request_ms"] is None:
+        return f"{latency_ms:.1f} ms"
+    return (f"{latency_ms:.1f} ms (request sent at {event['request_ms']:.1f} ms, "
+            f"answered at {event['answer_ms']:.1f} ms)")  # fmt: skip
 
 
 def finished_session(page: Page, timeout_s: float = 30.0) -> int:
@@ -294,7 +315,8 @@ def test_the_stop_button_stops_a_run_within_50_ms(therapist: dict) -> None:
     wait_for_run_time(tab, 1.6)  # the knee moves (after the program's 1 s settle)
     tab.get_by_test_id("estop").click()
     latency_ms, event = stop_event(tab)
-    print(f"\nconsole: STOP click to category 1 event {latency_ms:.1f} ms ({event['text']})")
+    print(f"\nconsole: STOP click to category 1 event {stop_timing(latency_ms, event)}")
+    print(f"console: {event['text']}")
     assert event["code"] == "OPERATOR_STOP"
     assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
     therapist["sessions"]["estop"] = finished_session(tab)
@@ -312,7 +334,7 @@ def test_the_escape_key_stops_a_run_within_50_ms(therapist: dict) -> None:
     assert tab.locator('[data-testid="safety-event"][data-category="1"]').count() == 0
     tab.keyboard.press("Escape")
     latency_ms, event = stop_event(tab)
-    print(f"\nconsole: Escape to category 1 event {latency_ms:.1f} ms")
+    print(f"\nconsole: Escape to category 1 event {stop_timing(latency_ms, event)}")
     assert event["code"] == "OPERATOR_STOP"
     assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
     therapist["sessions"]["escape"] = finished_session(tab)
