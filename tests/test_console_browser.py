@@ -317,9 +317,9 @@ def test_the_stop_button_stops_a_run_within_50_ms(therapist: dict) -> None:
     latency_ms, event = stop_event(tab)
     print(f"\nconsole: STOP click to category 1 event {stop_timing(latency_ms, event)}")
     print(f"console: {event['text']}")
+    therapist["sessions"]["estop"] = finished_session(tab)
     assert event["code"] == "OPERATOR_STOP"
     assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
-    therapist["sessions"]["estop"] = finished_session(tab)
     # After the run its events are the database's: the same stop at the same time.
     stored_ms, stored = stop_event(tab)
     assert stored["code"] == "OPERATOR_STOP"
@@ -335,9 +335,9 @@ def test_the_escape_key_stops_a_run_within_50_ms(therapist: dict) -> None:
     tab.keyboard.press("Escape")
     latency_ms, event = stop_event(tab)
     print(f"\nconsole: Escape to category 1 event {stop_timing(latency_ms, event)}")
+    therapist["sessions"]["escape"] = finished_session(tab)
     assert event["code"] == "OPERATOR_STOP"
     assert 0.0 <= latency_ms <= STOP_LATENCY_MAX_MS
-    therapist["sessions"]["escape"] = finished_session(tab)
 
 
 def test_the_stopped_sessions_are_in_the_history_after_a_reload(therapist: dict) -> None:
@@ -393,18 +393,24 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
     view = tab.get_by_test_id("robot-view")
     before, plots_before = view.screenshot(), plot_pixels(tab)
+    knee_before = counters(tab)["live"]["knee_deg"]
     rate_3d_hz, rate_plot_hz = frame_rates(tab)  # and 1 s of motion between the pictures
     after, plots_after = view.screenshot(), plot_pixels(tab)
+    knee_moved = abs(counters(tab)["live"]["knee_deg"] - knee_before)
     changed = {"robot-view": changed_fraction(pixels(before), pixels(after))}
     for name in PLOTS:
         changed[name] = changed_fraction(plots_before[name], plots_after[name])
-    print(f"\nconsole: 3D view {rate_3d_hz:.1f} Hz, plots {rate_plot_hz:.1f} Hz; pixels changed "
-          + ", ".join(f"{k} {100 * v:.1f}%" for k, v in changed.items()))  # fmt: skip
+    print(f"\nconsole: 3D view {rate_3d_hz:.1f} Hz, plots {rate_plot_hz:.1f} Hz; the knee moved "
+          f"{knee_moved:.1f} deg between two pictures, their pixels changed "
+          + ", ".join(f"{k} {100 * v:.2f}%" for k, v in changed.items()))  # fmt: skip
     expect(tab.get_by_test_id("run-state")).to_have_text("running")
     assert rate_3d_hz >= FRAME_RATE_MIN_HZ
     assert rate_plot_hz >= FRAME_RATE_MIN_HZ
+    assert knee_moved > 0.5  # 10 deg/s, but the pictures may straddle the turn at 80 deg
     for name, fraction in changed.items():
-        assert fraction > 0.002, name  # the platform and the leg moved, the curves grew
+        # The 3D view's canvas holds lines only: a change is the robot and the leg moving
+        # (0.05 % is some 150 of its pixels); a plot's is its curve and latest value.
+        assert fraction > 0.0005, name
 
 
 def test_the_console_answers_while_the_run_goes(therapist: dict) -> None:
