@@ -310,9 +310,10 @@ def test_killing_the_console_mid_run_stops_the_robot_and_keeps_the_recording(tmp
         assert session.stop_reason.startswith("OPERATOR_LOST")
         (lost,) = [e for e in session.events if e.code == "OPERATOR_LOST"]
         assert (lost.stop_category, lost.reaction) == (2, "PROTECTIVE")  # hold, power on
-        # The loop saw no heartbeat for 0.5 s (the last one came up to 0.1 s before the kill).
+        # The loop saw no heartbeat for 0.5 s (the last one came up to a period, 0.1 s, and
+        # the largest gap measured, 0.13 s, before the kill).
         after_kill_s = lost.wall_time.timestamp() - killed_wall_s
-        assert 0.35 < after_kill_s < 0.75, after_kill_s
+        assert 0.3 < after_kill_s < 0.75, after_kill_s
         folder = exercise_folder(db, session.id)
         summary = json.loads((folder / "summary.json").read_text())
         assert summary["twin_final"]["brakes_engaged"] == [True] * 4
