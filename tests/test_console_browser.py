@@ -207,8 +207,9 @@ def test_a_therapist_cannot_change_the_robot_settings(
     tab = context.new_page()
     log_in(tab, THERAPIST, one_time)
     expect(tab.get_by_test_id("user")).to_contain_text(f"{THERAPIST} (therapist)")
-    tab.get_by_test_id("password-new").fill(THERAPIST_PASSWORD)  # the one-time one, changed
+    # The page asks for the one-time password to be changed: the therapist does.
     tab.get_by_test_id("password-current").fill(one_time)
+    tab.get_by_test_id("password-new").fill(THERAPIST_PASSWORD)
     tab.get_by_test_id("password-save").click()
     expect(tab.locator("#password-status")).to_have_text("Changed.")
     assert tab.get_by_test_id("view-settings").count() == 0
@@ -232,9 +233,10 @@ def test_a_therapist_cannot_change_the_robot_settings(
     assert status_code == 403
     therapist["context"], therapist["page"] = context, tab
 
-    # The engineer's change of the same setting goes through, and stays after a reload.
+    # Nothing was changed; the engineer's change goes through, and stays after a reload.
     page.goto("/settings")
     expect(page.get_by_test_id("settings-seed")).not_to_have_value("")
+    expect(page.get_by_test_id("settings-robot")).to_have_value("")  # each program's own
     page.get_by_test_id("settings-robot").select_option("upv_lab_config1")
     page.get_by_test_id("settings-save").click()
     expect(page.get_by_test_id("settings-status")).to_have_text("Saved.")
