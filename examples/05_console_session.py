@@ -22,6 +22,10 @@ from pathlib import Path
 import httpx
 from playwright.sync_api import expect, sync_playwright
 
+CHROMIUM = Path("/usr/bin/chromium")  # Debian's: a browser cannot be downloaded at run time
+if not CHROMIUM.is_file():
+    raise SystemExit(f"{CHROMIUM} not found: apt-get install chromium (or run .ci/run)")
+
 with tempfile.TemporaryDirectory() as folder:
     log = Path(folder) / "console.log"
     with socket.socket() as probe:  # a free loopback port
@@ -45,7 +49,7 @@ with tempfile.TemporaryDirectory() as folder:
 
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(
-                executable_path="/usr/bin/chromium", args=["--no-sandbox"]
+                executable_path=str(CHROMIUM), args=["--no-sandbox"]
             )
             page = browser.new_page(base_url=url)
             page.goto("/login")
