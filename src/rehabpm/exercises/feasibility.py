@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from rehabpm.components.patient_safety import PatientSafetyProperties
 from rehabpm.kinematics import Status, inverse, singularity_indices
 from rehabpm.patient.loop import LegModel
 from rehabpm.statics import holding_forces
@@ -34,8 +35,11 @@ __all__ = [
 
 BRAKE_USE = 0.8
 """The largest share of a brake's holding force an exercise may need at rest."""
-ROM_MARGIN_DEG = 1.0
-"""How far inside the patient's range of motion every pose of a path must stay."""
+ROM_MARGIN_DEG = PatientSafetyProperties().rom_margin_deg + 1.0
+"""How far inside the patient's range of motion every pose of a path must stay, deg: 1 deg
+beyond the patient's safety's band (``rom_margin_deg``, 5 deg), within which a motion
+towards the limit is blocked and holds the exercise (a path planned into that band would
+stall there without a fault)."""
 DET_MARGIN = 1.1
 """The scans ask 10 % more distance from a singularity than the trajectory check."""
 SCAN_STEP_DEG = 1.0

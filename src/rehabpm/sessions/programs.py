@@ -24,8 +24,8 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from sqlalchemy import func, select
 
-from rehabpm.components.patient_safety import PatientSafetyProperties
 from rehabpm.exercises import EXERCISES
+from rehabpm.exercises.check import ROM_MARGIN_DEG as CHECK_ROM_MARGIN_DEG
 from rehabpm.geometry import GeometryFileError, robot_file
 from rehabpm.paths import PROGRAMS
 from rehabpm.sessions.audit import record
@@ -53,10 +53,11 @@ __all__ = [
 NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{1,63}$"
 KNEE_ANGLE_PARAMETERS = ("knee_min_deg", "knee_max_deg", "knee_deg")
 """Exercise parameters that are knee flexion angles (deg): kept inside the patient's range."""
-ROM_MARGIN_DEG = PatientSafetyProperties().rom_margin_deg + 1.0
-"""How far inside the patient's knee range a prescribed angle is put, deg: 1 deg beyond
-the patient's safety's margin (5 deg), within which a motion towards the limit holds the
-exercise (the exercise's own check wants only 1 deg)."""
+ROM_MARGIN_DEG = CHECK_ROM_MARGIN_DEG + 1.0
+"""How far inside the patient's knee range a prescribed angle is put, deg: 1 deg more than
+the exercise's check asks of every pose of the path (6 deg: 1 deg beyond the patient's
+safety's band, within which a motion towards the limit holds the exercise), since a
+sampled path passes its end angles by a fraction of a degree."""
 
 
 class _Strict(BaseModel):
@@ -322,7 +323,7 @@ def planned_exercises(db: Database, program_name: str, patient_code: str) -> lis
     With ``n`` the patient's completed sessions of the program, each parameter with a
     progression is ``base + n step``, never past its ``max``. A knee angle given
     (:data:`KNEE_ANGLE_PARAMETERS`) outside the patient's knee range (the accepted
-    calibration's, else the file's) is moved :data:`ROM_MARGIN_DEG` (6 deg) inside it; the
+    calibration's, else the file's) is moved :data:`ROM_MARGIN_DEG` (7 deg) inside it; the
     notes say so.
 
     Raises:
