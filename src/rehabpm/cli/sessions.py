@@ -72,6 +72,7 @@ def _errors():
 
 
 def _open(db: str | None):
+    """The database (closed by a ``with`` block), with the bundled programs imported."""
     from rehabpm.sessions import import_bundled_programs, open_database
 
     database = open_database(db)
@@ -127,14 +128,11 @@ def patient_add(
     from rehabpm.sessions import add_patient
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             patient = add_patient(
                 database, code, base=base, body_mass_kg=mass, height_m=height, sex=sex,
                 consent=consent, by=user or _default_user(), notes=notes,
             )  # fmt: skip
-        finally:
-            database.close()
     stdout.print(f"added patient {patient.code} ({patient.base}, {patient.body_mass_kg:g} kg, "
                  f"{patient.height_m:g} m, {patient.sex})")  # fmt: skip
 
@@ -145,8 +143,7 @@ def patient_list(db: DbOption = None) -> None:
     from rehabpm.sessions import accepted_calibration, list_patients, list_sessions
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             rows = []
             for p in list_patients(database):
                 rom = accepted_calibration(database, p.code)
@@ -155,8 +152,6 @@ def patient_list(db: DbOption = None) -> None:
                     "" if rom is None else _range(rom.measured_min_deg, rom.measured_max_deg),
                     str(len(list_sessions(database, p.code))),
                 ))  # fmt: skip
-        finally:
-            database.close()
     listing = _table("patients", "code", "base", "kg", "m", "sex", "accepted knee range",
                     "sessions")  # fmt: skip
     for row in rows:
@@ -170,13 +165,10 @@ def patient_show(code: Annotated[str, typer.Argument(metavar="CODE")], db: DbOpt
     from rehabpm.sessions import get_patient, list_calibrations, progress
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             p = get_patient(database, code)
             calibrations = list_calibrations(database, code)
             points = progress(database, code)
-        finally:
-            database.close()
     info = _table(f"patient {p.code}", "field", "value")
     for field, value in (
         ("base", p.base), ("body mass", f"{p.body_mass_kg:g} kg"), ("height", f"{p.height_m:g} m"),
@@ -219,12 +211,9 @@ def patient_calibrate(
 
     start = time.perf_counter()
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             c = calibrate_range(database, code, by=user or _default_user(), robot=robot,
                                 duration_s=duration)  # fmt: skip
-        finally:
-            database.close()
     took = time.perf_counter() - start
     stdout.print(f"calibration {c.id} of {code}: knee flexion "
                  f"{_range(c.measured_min_deg, c.measured_max_deg)} (started at "
@@ -242,11 +231,8 @@ def patient_accept_rom(
     from rehabpm.sessions import accept_calibration
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             c = accept_calibration(database, calibration, by=user or _default_user())
-        finally:
-            database.close()
     stdout.print(f"accepted calibration {c.id}: knee flexion "
                  f"{_range(c.measured_min_deg, c.measured_max_deg)}")  # fmt: skip
 
@@ -262,11 +248,8 @@ def program_list(db: DbOption = None) -> None:
     from rehabpm.sessions import list_programs
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             programs = list_programs(database)
-        finally:
-            database.close()
     listing = _table("programs", "name", "robot", "exercises", "description")
     for p in programs:
         exercises = ", ".join(f"{e.exercise} ({e.mode})" for e in p.exercises)
@@ -280,11 +263,8 @@ def program_show(name: Annotated[str, typer.Argument(metavar="NAME")], db: DbOpt
     from rehabpm.sessions import get_program
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             p = get_program(database, name)
-        finally:
-            database.close()
     stdout.print(f"{p.name}: {p.description} (robot {p.robot})", soft_wrap=True)
     for e in p.exercises:
         stdout.print(f"{e.position}. {e.exercise} ({e.mode})")
@@ -308,11 +288,8 @@ def program_add(
 
     with _errors():
         spec = load_program_file(file)
-        database = _open(db)
-        try:
+        with _open(db) as database:
             add_program(database, spec, by=user or _default_user())
-        finally:
-            database.close()
     stdout.print(f"added program {spec.name} ({len(spec.exercises)} exercises)")
 
 
@@ -354,15 +331,12 @@ def session_run(
             stdout.print(f"   {data['status']}{reached}, {events}")
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             session_id = run_session(
                 database, patient, program, operator=user or _default_user(), seed=seed,
                 realtime=realtime, duration_s=duration, on_event=show,
             )  # fmt: skip
             row = get_session(database, session_id)
-        finally:
-            database.close()
     reason = f" ({row.stop_reason})" if row.stop_reason else ""
     stdout.print(f"session {session_id}: {row.status}{reason}; "
                  f"{time.perf_counter() - start:.1f} s", soft_wrap=True)  # fmt: skip
@@ -382,11 +356,8 @@ def session_list(
     from rehabpm.sessions import list_sessions
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             sessions = list_sessions(database, patient)
-        finally:
-            database.close()
     listing = _table("sessions", "id", "started (UTC)", "patient", "program", "operator",
                     "status", "stop reason")  # fmt: skip
     for s in sessions:
@@ -408,9 +379,6 @@ def session_report_command(
     from rehabpm.sessions import session_report
 
     with _errors():
-        database = _open(db)
-        try:
+        with _open(db) as database:
             path = session_report(database, session, out)
-        finally:
-            database.close()
     stdout.print(f"wrote {path}")
