@@ -37,6 +37,16 @@
   function fmt(value, digits) {
     return value === null || value === undefined || Number.isNaN(value) ? "–" : Number(value).toFixed(digits);
   }
+  // A stop reason's short form for the history: its event code (the first upper-case word
+  // with an underscore, "OPERATOR_STOP"), else its first 24 characters (templates/index.html
+  // makes the same, reason_code).
+  function reasonCode(reason) {
+    for (const word of reason.replace(/:/g, " ").split(/\s+/)) {
+      const w = word.replace(/^[(),.;]+|[(),.;]+$/g, "");
+      if (w.includes("_") && /[A-Z]/.test(w) && w === w.toUpperCase()) return w;
+    }
+    return reason.length > 25 ? `${reason.slice(0, 24)}…` : reason;
+  }
   function clock(wallSeconds) {
     if (!wallSeconds) return "";
     const d = new Date(wallSeconds * 1000);
@@ -77,14 +87,24 @@
   };
   const WIDTHS = { limb: 4, rpu: 5, thigh: 7, shank: 6, foot: 5, trunk: 6 };
 
+  const VIEW_AZIMUTH = -0.9, VIEW_ELEVATION = 0.35;  // the default view (rad)
+  const FIT_MARGIN = 0.08;   // the part of the canvas kept free on each side of the scene
+  const FIT_SLACK_M = 0.04;  // the framed box's room beyond the scene: no refit for small motions
+
+  // The 3D view. The camera frames a box: the segments' bounding box (m, with FIT_SLACK_M
+  // around it) grown to hold every scene seen so far; a scene out of it (the leg appears
+  // with the patient or moves past it) grows the box and frames it again. Dragging turns
+  // the view, the wheel zooms (a factor on the framed distance), a double click resets both.
   class View3D {
     constructor(canvas) {
       this.canvas = canvas;
       this.context = canvas.getContext("2d");
-      this.azimuth = -0.9;
-      this.elevation = 0.35;
-      this.distance = 2.1;
+      this.azimuth = VIEW_AZIMUTH;
+      this.elevation = VIEW_ELEVATION;
+      this.zoom = 1.0;                  // the wheel's factor on the framed distance
+      this.framedDistance = 2.1;        // m, from the target (before any scene)
       this.target = [0.0, 0.0, 0.6];
+      this.box = null;                  // [lo, hi] the camera frames (m, {f})
       this.scene = null;
       let dragging = null;
       canvas.addEventListener("pointerdown", (e) => { dragging = [e.clientX, e.clientY]; canvas.setPointerCapture(e.pointerId); });
@@ -98,37 +118,117 @@
       });
       canvas.addEventListener("wheel", (e) => {
         e.preventDefault();
-        this.distance = Math.max(0.6, Math.min(8, this.distance * (e.deltaY > 0 ? 1.1 : 1 / 1.1)));
+        this.zoom = Math.max(0.25, Math.min(4, this.zoom * (e.deltaY > 0 ? 1.1 : 1 / 1.1)));
         this.draw();
       }, { passive: false });
+      canvas.addEventListener("dblclick", () => {
+        this.azimuth = VIEW_AZIMUTH; this.elevation = VIEW_ELEVATION; this.zoom = 1.0;
+        if (this.box) this.frame();
+        this.draw();
+      });
     }
+
+    get distance() { return this.framedDistance * this.zoom; }
 
     setScene(scene) {
       this.scene = scene;
+      const box = View3D.bounds(scene.segments);
+      if (box && !(this.box && View3D.holds(this.box, box))) {
+        const [lo, hi] = this.box ? View3D.union(this.box, box) : box;
+        this.box = [lo.map((v) => v - FIT_SLACK_M), hi.map((v) => v + FIT_SLACK_M)];
+        this.frame();
+      }
       this.draw();
     }
 
-    project(p) {
+    static bounds(segments) {
+      if (!segments || !segments.length) return null;
+      const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+      for (const s of segments) {
+        for (let k = 0; k < 6; k += 1) {
+          lo[k % 3] = Math.min(lo[k % 3], s[k]); hi[k % 3] = Math.max(hi[k % 3], s[k]);
+        }
+      }
+      return [lo, hi];
+    }
+
+    static holds(outer, inner) {
+      return [0, 1, 2].every((k) => outer[0][k] <= inner[0][k] && inner[1][k] <= outer[1][k]);
+    }
+
+    static union(a, b) {
+      return [[0, 1, 2].map((k) => Math.min(a[0][k], b[0][k])), [0, 1, 2].map((k) => Math.max(a[1][k], b[1][k]))];
+    }
+
+    // The camera's axes at the view's angles: right, up, forward (unit vectors in {f}).
+    basis() {
       const ce = Math.cos(this.elevation), se = Math.sin(this.elevation);
       const ca = Math.cos(this.azimuth), sa = Math.sin(this.azimuth);
-      const eye = [this.target[0] + this.distance * ce * ca, this.target[1] + this.distance * ce * sa,
-        this.target[2] + this.distance * se];
       const f = [-ce * ca, -ce * sa, -se];                 // forward
       const r = [f[1], -f[0], 0];                          // right = forward x up(z)
       const rn = Math.hypot(r[0], r[1]) || 1;
       r[0] /= rn; r[1] /= rn;
       const u = [r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0]];
+      return { r, u, f, scale: 0.9 * Math.min(this.canvas.width, this.canvas.height) };
+    }
+
+    // Point p (m, {f}) on the canvas (px) seen from `distance` m before `target`: [x, y, depth].
+    project(p, camera = this.camera()) {
+      const { eye, r, u, f, scale } = camera;
       const d = [p[0] - eye[0], p[1] - eye[1], p[2] - eye[2]];
       const x = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
       const y = d[0] * u[0] + d[1] * u[1] + d[2] * u[2];
       const z = d[0] * f[0] + d[1] * f[1] + d[2] * f[2];
-      const scale = 0.9 * Math.min(this.canvas.width, this.canvas.height);
       return [this.canvas.width / 2 + (scale * x) / Math.max(z, 0.05),
         this.canvas.height / 2 - (scale * y) / Math.max(z, 0.05), z];
     }
 
-    line(a, b, colour, width) {
-      const p = this.project(a), q = this.project(b);
+    camera(target = this.target, distance = this.distance, basis = this.basis()) {
+      const f = basis.f;
+      return { ...basis, eye: [target[0] - distance * f[0], target[1] - distance * f[1], target[2] - distance * f[2]] };
+    }
+
+    // Frame this.box at the view's angles: the target at the middle of the box's picture and
+    // the nearest distance (m) that keeps every corner FIT_MARGIN inside the canvas' edges.
+    frame() {
+      const [lo, hi] = this.box, basis = this.basis(), w = this.canvas.width, h = this.canvas.height;
+      const corners = [];
+      for (const x of [lo[0], hi[0]]) for (const y of [lo[1], hi[1]]) for (const z of [lo[2], hi[2]]) corners.push([x, y, z]);
+      const extent = (target, distance) => {
+        const c = this.camera(target, distance, basis), xs = [], ys = [];
+        for (const p of corners) {
+          const q = this.project(p, c);
+          if (q[2] < 0.05) return null;                   // behind the camera: too near
+          xs.push(q[0]); ys.push(q[1]);
+        }
+        return [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
+      };
+      const fits = (target, distance) => {
+        const e = extent(target, distance);
+        return e !== null && e[0] >= FIT_MARGIN * w && e[1] <= (1 - FIT_MARGIN) * w &&
+          e[2] >= FIT_MARGIN * h && e[3] <= (1 - FIT_MARGIN) * h;
+      };
+      const nearest = (target) => {
+        let near = 0.1, far = 50;
+        if (!fits(target, far)) return far;
+        for (let k = 0; k < 40; k += 1) { const mid = 0.5 * (near + far); if (fits(target, mid)) far = mid; else near = mid; }
+        return far;
+      };
+      let target = [0, 1, 2].map((k) => 0.5 * (lo[k] + hi[k]));
+      let distance = nearest(target);
+      for (let k = 0; k < 3; k += 1) {                    // centre the picture, then fit again
+        const e = extent(target, distance);
+        const dx = 0.5 * (e[0] + e[1]) - w / 2, dy = 0.5 * (e[2] + e[3]) - h / 2;
+        const metres = distance / basis.scale;          // per pixel, at the target's depth
+        target = [0, 1, 2].map((i) => target[i] + metres * (dx * basis.r[i] - dy * basis.u[i]));
+        distance = nearest(target);
+      }
+      this.target = target;
+      this.framedDistance = distance;
+    }
+
+    line(a, b, colour, width, camera) {
+      const p = this.project(a, camera), q = this.project(b, camera);
       const g = this.context;
       g.strokeStyle = colour;
       g.lineWidth = width;
@@ -139,22 +239,22 @@
     }
 
     draw() {
-      const g = this.context;
+      const g = this.context, camera = this.camera();
       g.fillStyle = "#f4f6f8";
       g.fillRect(0, 0, this.canvas.width, this.canvas.height);
       for (let i = -5; i <= 5; i += 1) {                  // the floor z = 0, 0.1 m grid
-        this.line([i * 0.1, -0.5, 0], [i * 0.1, 0.5, 0], "#dde2e7", 1);
-        this.line([-0.5, i * 0.1, 0], [0.5, i * 0.1, 0], "#dde2e7", 1);
+        this.line([i * 0.1, -0.5, 0], [i * 0.1, 0.5, 0], "#dde2e7", 1, camera);
+        this.line([-0.5, i * 0.1, 0], [0.5, i * 0.1, 0], "#dde2e7", 1, camera);
       }
-      this.line([0, 0, 0], [0.15, 0, 0], "#e74c3c", 2);   // {f}: x red, y green, z blue
-      this.line([0, 0, 0], [0, 0.15, 0], "#27ae60", 2);
-      this.line([0, 0, 0], [0, 0, 0.15], "#2980b9", 2);
+      this.line([0, 0, 0], [0.15, 0, 0], "#e74c3c", 2, camera);   // {f}: x red, y green, z blue
+      this.line([0, 0, 0], [0, 0.15, 0], "#27ae60", 2, camera);
+      this.line([0, 0, 0], [0, 0, 0.15], "#2980b9", 2, camera);
       if (this.scene) {
         g.lineCap = "round";
         const { kinds, segments } = this.scene;
         for (let i = 0; i < segments.length; i += 1) {
           const s = segments[i];
-          this.line([s[0], s[1], s[2]], [s[3], s[4], s[5]], COLOURS[kinds[i]] || "#333", WIDTHS[kinds[i]] || 2);
+          this.line([s[0], s[1], s[2]], [s[3], s[4], s[5]], COLOURS[kinds[i]] || "#333", WIDTHS[kinds[i]] || 2, camera);
         }
       }
       rehabpm.frames3d += 1;
@@ -307,9 +407,14 @@
         const row = document.createElement("tr");
         row.setAttribute("data-testid", "history-row");
         row.dataset.sessionId = String(s.id);
-        const cells = [String(s.id), `${s.started_at.slice(0, 19).replace("T", " ")} UTC`, s.patient, s.program, s.operator,
-          s.status + (s.stop_reason ? `: ${s.stop_reason}` : "")];
-        for (const value of cells) { const td = document.createElement("td"); td.textContent = value; row.appendChild(td); }
+        const cells = [String(s.id), s.started_at.slice(0, 16).replace("T", " "), s.patient, s.program, s.operator,
+          s.status + (s.stop_reason ? `: ${reasonCode(s.stop_reason)}` : "")];
+        const tds = cells.map((value) => {
+          const td = document.createElement("td"); td.textContent = value; row.appendChild(td); return td;
+        });
+        tds[1].className = "started"; tds[1].dataset.iso = s.started_at; tds[1].title = s.started_at;
+        tds[5].className = "outcome";
+        if (s.stop_reason) tds[5].title = s.stop_reason;
         const td = document.createElement("td"), link = document.createElement("a");
         link.href = s.report; link.textContent = "report"; link.setAttribute("data-testid", "history-report");
         td.appendChild(link); row.appendChild(td);
@@ -325,23 +430,31 @@
       g.fillText("Progress: knee range (deg, blue) and peak force (N, red) per session", 8, 15);
       g.strokeStyle = "#ccd"; g.strokeRect(left, top, w - left - right, h - top - bottom);
       if (!points.length) { g.fillStyle = "#888"; g.fillText("no session yet", left + 10, top + 30); return; }
-      const n = points.length, X = (i) => left + (n === 1 ? 0.5 : i / (n - 1)) * (w - left - right);
+      // One slot per session, each drawn at its slot's middle: half a slot from each border.
+      const n = points.length, slot = (w - left - right) / n, X = (i) => left + (i + 0.5) * slot;
+      // The knee bar left of the middle, the force dot right of it; a label every 32 px or more.
+      const offset = Math.min(8, slot / 4), labelEvery = Math.ceil(32 / slot);
       const knees = points.flatMap((p) => [p.knee_min_deg, p.knee_max_deg]).filter(Number.isFinite);
       const forces = points.map((p) => p.force_peak_n).filter(Number.isFinite);
-      const kLo = Math.min(0, ...knees), kHi = Math.max(10, ...knees), fHi = Math.max(10, ...forces);
+      // The scales' tops 10 % above the largest values: no bar or dot on the top border.
+      const kLo = Math.min(0, ...knees), kHi = 1.1 * Math.max(10, ...knees), fHi = 1.1 * Math.max(10, ...forces);
       const Yk = (v) => top + (1 - (v - kLo) / (kHi - kLo)) * (h - top - bottom);
       const Yf = (v) => top + (1 - v / fHi) * (h - top - bottom);
       g.fillStyle = "#666"; g.font = "11px sans-serif";
       g.fillText(fmt(kHi, 0), 4, top + 10); g.fillText(fmt(kLo, 0), 4, h - bottom);
       g.fillText(fmt(fHi, 0), w - right + 4, top + 10);
       points.forEach((p, i) => {
-        g.strokeStyle = "#2471a3"; g.lineWidth = 6;
+        g.strokeStyle = "#2471a3"; g.lineWidth = Math.min(6, slot / 3);
         if (Number.isFinite(p.knee_min_deg) && Number.isFinite(p.knee_max_deg)) {
-          g.beginPath(); g.moveTo(X(i), Yk(p.knee_min_deg)); g.lineTo(X(i), Yk(p.knee_max_deg)); g.stroke();
+          g.beginPath(); g.moveTo(X(i) - offset * 0.6, Yk(p.knee_min_deg)); g.lineTo(X(i) - offset * 0.6, Yk(p.knee_max_deg)); g.stroke();
         }
         g.fillStyle = "#b03a2e";
-        if (Number.isFinite(p.force_peak_n)) { g.beginPath(); g.arc(X(i) + 8, Yf(p.force_peak_n), 4, 0, 7); g.fill(); }
-        g.fillStyle = "#666"; g.fillText(`#${p.id}`, X(i) - 8, h - 8);
+        if (Number.isFinite(p.force_peak_n)) {
+          g.beginPath(); g.arc(X(i) + offset * 0.6, Yf(p.force_peak_n), Math.min(4, slot / 5), 0, 7); g.fill();
+        }
+        if ((n - 1 - i) % labelEvery === 0) {                 // the last session always labelled
+          g.fillStyle = "#666"; g.textAlign = "center"; g.fillText(`#${p.id}`, X(i), h - 8); g.textAlign = "left";
+        }
       });
     }
 
