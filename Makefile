@@ -17,9 +17,12 @@ $(STAMP): $(BIN)/python pyproject.toml
 demo: $(STAMP)
 	$(BIN)/rehabpm experiment paper --out runs/paper
 
+# Tests whose results do not depend on time run on two workers; those that keep up
+# with the wall clock (real-time loops, processes, a browser) run after them, alone.
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not wall_clock" -n 2
+	$(BIN)/python -m pytest -m wall_clock
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples

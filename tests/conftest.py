@@ -32,3 +32,39 @@ def upv_lab_trajectory() -> tuple[np.ndarray, np.ndarray]:
     if not (cart.is_file() and joints.is_file()):
         pytest.skip(f"UPV lab reference trajectory not found in {UPV_LAB} (shared/data/upv-lab)")
     return np.loadtxt(cart), np.loadtxt(joints)
+
+
+# -- which tests run alone -------------------------------------------------------- #
+
+WALL_CLOCK_MODULES = frozenset({
+    "test_benchmarks",
+    "test_cli",
+    "test_console_browser",
+    "test_console_runs",
+    "test_console_security",
+    "test_distributed",
+    "test_handoff",
+    "test_mcap",
+    "test_netft",
+    "test_netft_loop",
+    "test_operator_link",
+    "test_recorder",
+    "test_recording_interaction",
+    "test_recording_process",
+    "test_ros2_bridge",
+    "test_rt_executors",
+    "test_run",
+    "test_sessions_run",
+    "test_shm",
+})  # fmt: skip
+"""Test modules that measure or depend on the wall clock: real-time loops, processes and
+threads that must keep up, sockets, a browser, latency limits. ``make test`` runs them
+after the others, alone on the machine (``-m wall_clock``); the others run on two
+workers (``-m "not wall_clock" -n 2``), since their results do not depend on time.
+``tests/test_suite_split.py`` checks that a module using the wall clock is listed here."""
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if item.path.stem in WALL_CLOCK_MODULES:
+            item.add_marker(pytest.mark.wall_clock)
