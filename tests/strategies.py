@@ -17,9 +17,14 @@ HOME_REGIONS = {
     # name: (low, high) of (x [m], z [m], pitch [rad], yaw [rad])
     "paper": ((-0.02, 0.64, -0.05, -0.05), (0.05, 0.75, 0.08, 0.05)),
     "upv_lab_config1": ((-0.10, 0.65, -0.05, -0.20), (0.10, 0.72, 0.15, 0.15)),
+    "upv_5p_config1": ((-0.10, 0.88, -0.05, -0.15), (0.10, 0.98, 0.15, 0.10)),
 }
 
-GEOMETRIES = {"paper": Geometry.paper, "upv_lab_config1": Geometry.upv_lab_config1}
+GEOMETRIES = {
+    "paper": Geometry.paper,
+    "upv_lab_config1": Geometry.upv_lab_config1,
+    "upv_5p_config1": Geometry.upv_5p_config1,
+}
 
 
 def geometry(name: str) -> Geometry:

@@ -16,7 +16,7 @@ from strategies import HOME_REGIONS
 runner = CliRunner()
 
 
-@pytest.mark.parametrize("name", ["paper", "upv_lab_config1"])
+@pytest.mark.parametrize("name", ["paper", "upv_lab_config1", "upv_5p_config1"])
 def test_body_frames_are_the_dh_frames(name):
     robot = Robot.load(name)
     twin = Twin(robot)

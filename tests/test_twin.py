@@ -66,7 +66,7 @@ def test_reset_refuses_an_unreachable_pose(paper):
 # --------------------------------------------------------------------------- #
 
 
-@pytest.mark.parametrize("name", ["paper", "upv_lab_config1"])
+@pytest.mark.parametrize("name", ["paper", "upv_lab_config1", "upv_5p_config1"])
 def test_at_rest_the_platform_is_where_forward_kinematics_puts_it(name):
     robot = Robot.load(name)
     twin = Twin(robot)
@@ -85,7 +85,7 @@ def test_at_rest_the_platform_is_where_forward_kinematics_puts_it(name):
     assert worst_closure <= 1e-6, f"closure error: {worst_closure:.2e} m"
 
 
-@pytest.mark.parametrize("name", ["paper", "upv_lab_config1"])
+@pytest.mark.parametrize("name", ["paper", "upv_lab_config1", "upv_5p_config1"])
 def test_statics_match_virtual_work_through_the_jacobian(name):
     """Holding forces equal J^-T dU/dp, U the potential of every body (from the DH frames)."""
     robot = Robot.load(name)

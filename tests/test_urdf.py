@@ -29,12 +29,12 @@ from rehabpm.robot import Robot
 from strategies import assert_within
 from tests_paths import REPO
 
-ROBOTS = ("paper", "upv_lab_config1")
+ROBOTS = ("paper", "upv_lab_config1", "upv_5p_config1")
 REGENERATE = (
     '.venv/bin/python -c "from pathlib import Path; from rehabpm.robot import Robot; '
     "from rehabpm.description.urdf import build_urdf; "
     "[Path(f'robots/{n}.urdf').write_text(build_urdf(Robot.load(n))) "
-    "for n in ('paper', 'upv_lab_config1')]\""
+    "for n in ('paper', 'upv_lab_config1', 'upv_5p_config1')]\""
 )
 EXPECTED_JOINTS = tuple(f"q{i}{j}" for i in (1, 2, 3) for j in range(1, 7)) + tuple(
     f"q4{j}" for j in range(1, 5)

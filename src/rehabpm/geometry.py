@@ -7,8 +7,8 @@ Points carry their frame in their name: ``p_f_A0`` is a base point in ``{f}``,
 A geometry is described per limb (any base point, any platform point, the
 central joint offset ``x4``), so that both the paper's symmetric-looking
 layout and the UPV lab's configurations fit. The values themselves live in
-``robots/*.toml``; :meth:`Geometry.paper` and :meth:`Geometry.upv_lab_config1`
-load those files.
+``robots/*.toml``; :meth:`Geometry.paper`, :meth:`Geometry.upv_lab_config1` and
+:meth:`Geometry.upv_5p_config1` load those files.
 """
 
 from __future__ import annotations
@@ -262,6 +262,11 @@ class Geometry:
     def upv_lab_config1(cls) -> Geometry:
         """The UPV lab's configuration 1 (``robots/upv_lab_config1.toml``)."""
         return cls.load(robot_file("upv_lab_config1"))
+
+    @classmethod
+    def upv_5p_config1(cls) -> Geometry:
+        """The UPV lab's "5P" robot in its configuration 1 (``robots/upv_5p_config1.toml``)."""
+        return cls.load(robot_file("upv_5p_config1"))
 
     # -- derived ----------------------------------------------------------- #
 

@@ -1,8 +1,8 @@
 """Command line: ``rehabpm ik | fk | workspace | demo | twin export | urdf | render | run | ...``.
 
 Every command that needs a robot takes ``--robot``: a robot description file
-(TOML) or the name of a bundled one (``paper``, ``upv_lab_config1``); the
-default is the paper's robot. Units are SI: m for ``x``, ``z`` and the
+(TOML) or the name of a bundled one (``paper``, ``upv_lab_config1``,
+``upv_5p_config1``); the default is the paper's robot. Units are SI: m for ``x``, ``z`` and the
 actuated coordinates ``q = (q13, q23, q33, q42)``, rad for ``pitch`` and ``yaw``.
 
 Positional numbers may be negative (``rehabpm ik 0 0.635 -0.1 0``; see
