@@ -210,6 +210,13 @@ def test_a_session_runs_through_the_api_is_recorded_and_the_console_keeps_answer
     assert arrays["/patient/joint_states"].stamp_ns.size > 7000  # 1 kHz for > 7 s
     history = http.get("/api/sessions").json()
     assert history[0]["id"] == row.id and history[0]["status"] == "completed"
+    # The therapist's notes on the session are kept, audited and shown in its report.
+    noted = http.post(f"/api/sessions/{row.id}/notes", json={"notes": "tolerated well; knee warm"})
+    assert noted.status_code == 200, noted.text
+    assert get_session(db, row.id).notes == "tolerated well; knee warm"
+    assert "tolerated well; knee warm" in http.get(f"/sessions/{row.id}/report").text
+    assert http.post("/api/sessions/999/notes", json={"notes": "x"}).status_code == 400
+    assert http.post(f"/api/sessions/{row.id}/notes", json={"notes": "x" * 4001}).status_code == 422
 
 
 def test_pause_resume_and_the_stop_button(console):

@@ -100,6 +100,12 @@ class PatientIn(_Input):
     notes: str = Field(default="", max_length=2000)
 
 
+class NotesIn(_Input):
+    """A session's notes: free text (no names: patients are codes)."""
+
+    notes: str = Field(max_length=4000)
+
+
 class SessionIn(_Input):
     """Start a program for a patient (``duration_s`` caps each exercise: tests, demos)."""
 
@@ -337,7 +343,7 @@ def create_app(
     ``config``: where it is served matters for its cookies (``Secure`` under TLS) and
     the login's lifetime. ``runs``: the run manager (default: a new one for ``db``).
     """
-    from rehabpm.sessions import accounts, calibration, patients, programs, settings
+    from rehabpm.sessions import accounts, calibration, patients, programs, runner, settings
     from rehabpm.sessions.audit import audit
 
     config = config or ConsoleConfig()
@@ -580,6 +586,14 @@ def create_app(
         if not found:
             raise HTTPException(status_code=404, detail=f"no session {session_id}")
         return _finite(found[0])
+
+    @app.post("/api/sessions/{session_id}/notes")
+    def session_notes(request: Request, session_id: int, body: NotesIn) -> dict:
+        login = _login(request)
+        require_role(login, THERAPIST)
+        # SessionsError (no such session): 400; audited by set_session_notes ("session.notes").
+        runner.set_session_notes(db, session_id, body.notes, by=login.username)
+        return {"session_id": session_id, "notes": body.notes}
 
     @app.post("/api/sessions", status_code=202)
     def session_start(request: Request, body: SessionIn) -> dict:

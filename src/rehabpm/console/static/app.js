@@ -399,8 +399,23 @@
       $("rom-accept").disabled = !!c.accepted;
     }
 
+    // The notes belong to the current run's session, else to the newest one in the history.
+    let notesFor = null;
+    function notesSession(id, notes) {
+      if (id === null || id === undefined || id === notesFor) return;
+      notesFor = id;
+      text($("notes-session"), `(session ${id})`);
+      $("session-notes").value = notes || "";
+      $("session-notes-save").disabled = false;
+      text($("session-notes-status"), "");
+    }
+
     async function loadHistory() {
       const sessions = await api("GET", "/api/sessions");
+      if (sessions.length) {
+        const newest = sessions.reduce((a, b) => (b.id > a.id ? b : a));
+        notesSession(newest.id, newest.notes);
+      }
       const body = $("history-body");
       body.innerHTML = "";
       for (const s of sessions) {
@@ -502,6 +517,7 @@
         rehabpm.framesPlot += 1;
       }
       renderEvents(message.events || []);
+      if (run.kind === "session" && run.session_id) notesSession(run.session_id, "");
       if (lastState !== null && ACTIVE.has(lastState) && !ACTIVE.has(run.state)) {
         loadHistory();
         if (run.kind === "calibration" && run.result && run.result.calibration) showCalibration(run.result.calibration);
@@ -539,6 +555,11 @@
     $("session-start").addEventListener("click", async () => {
       const run = await act("POST", "/api/sessions", { patient: $("patient-select").value, program: $("program-select").value });
       if (run) { text($("run-state"), run.state); lastState = run.state; }
+    });
+    $("session-notes-save").addEventListener("click", async () => {
+      if (notesFor === null) return;
+      const saved = await act("POST", `/api/sessions/${notesFor}/notes`, { notes: $("session-notes").value });
+      if (saved) text($("session-notes-status"), "Saved.");
     });
     $("session-pause").addEventListener("click", () => act("POST", "/api/run/pause"));
     $("session-resume").addEventListener("click", () => act("POST", "/api/run/resume"));
@@ -580,7 +601,7 @@
     });
 
     // The history came with the page; it is loaded again when a run ends.
-    Promise.all([loadPrograms(), loadPatients()]).catch((e) => setError(e.message));
+    Promise.all([loadPrograms(), loadPatients(), loadHistory()]).catch((e) => setError(e.message));
   }
 
   // -- the patient's view -------------------------------------------------------------------------
