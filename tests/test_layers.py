@@ -30,7 +30,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("bridges", frozenset({"ros2", "distributed"})),
     ("runner", frozenset({"run"})),
     ("applications", frozenset({"launch", "experiments", "exercises"})),
-    ("sessions", frozenset({"sessions"})),
+    ("sessions", frozenset({"sessions", "study"})),
     ("console", frozenset({"console"})),
     ("interfaces", frozenset({"cli", "__init__"})),
 )

@@ -40,11 +40,13 @@ __all__ = [
     "PAPER_TABLE3",
     "STD_DDOF",
     "cartesian_errors",
+    "checked_samples",
     "phase_offset",
     "phase_offsets",
     "phase_offsets_per_cycle",
     "table3",
     "tracking_errors",
+    "uniform_time_step",
 ]
 
 
@@ -144,6 +146,26 @@ def _signal(values: object, what: str, n: int | None = None) -> np.ndarray:
         raise ValueError(f"shape mismatch: {what} has {x.shape[0]} samples, t_s {n}")
     _finite(x, what)
     return x
+
+
+def checked_samples(values: object, what: str, columns: Sequence[str]) -> np.ndarray:
+    """``values`` as a finite float ``(n, len(columns))`` array with ``n >= 1``.
+
+    The check every function here applies to its ``(n, 4)`` inputs, public for the
+    other analyses (``rehabpm.study``). Raises ValueError naming ``what``, the
+    expected columns, and the first NaN/infinite row and column.
+    """
+    return _samples(values, what, columns)
+
+
+def uniform_time_step(t_s: object, n: int | None = None) -> float:
+    """The step (s) of ``(n,)`` sample times that are finite, strictly increasing
+    and uniform (relative tolerance :data:`UNIFORM_RTOL`), at least 4 of them.
+
+    Raises ValueError saying which of these fails and where (``n``: the number of
+    samples the times must match).
+    """
+    return _time_step(t_s, n)
 
 
 # --------------------------------------------------------------------------- #
