@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
         "model",
         frozenset(
             {"geometry", "kinematics", "robot", "trajectories", "commands", "analysis", "statics"}
-            | {"patient"}
+            | {"patient", "dynamics"}
         ),
     ),
     ("descriptions, components, figures", frozenset({"description", "components", "reports"})),

@@ -10,9 +10,10 @@ displacement ``d pose``::
 with ``V`` the potential energy of every moving body (the robot file's
 inertia; the footplate of ``[force_sensor]`` when asked) and ``Q_ext`` the
 generalised force of a wrench on the platform. ``grad V`` is a central
-difference of ``V`` (the body centres follow the DH frames of
-:func:`rehabpm.kinematics.limb_frames`, the same frames the twin's bodies
-use), ``J`` is :func:`rehabpm.kinematics.jacobian`.
+difference of ``V`` (the bodies and their frames are
+:mod:`rehabpm.dynamics.bodies`, the DH frames the twin's bodies use), ``J`` is
+:func:`rehabpm.kinematics.jacobian`. :func:`rehabpm.dynamics.gravity_forces`
+gets the same forces from the bodies' Jacobians instead.
 
 The brakes hold :attr:`rehabpm.robot.Drives.brake_holding_force_n` per
 joint: :func:`brake_margin` says whether a stop that engages them keeps the
@@ -23,14 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from rehabpm.kinematics import inverse_full, jacobian, limb_frames, rotation_f_m
-from rehabpm.kinematics.limbs import RPU_DH, dh_row_at_zero
+from rehabpm.dynamics.bodies import GRAVITY_M_S2, body_transforms, rigid_bodies
+from rehabpm.kinematics import jacobian
 from rehabpm.robot import Robot
 
 __all__ = ["GRAVITY_M_S2", "brake_margin", "generalised_force", "holding_forces"]
-
-GRAVITY_M_S2 = 9.81
-"""The twin's gravity (``description/mjcf.py``), along ``-Z_f``."""
 
 _STEP = 1e-6
 """Central-difference step of ``grad V``, m and rad."""
@@ -38,31 +36,11 @@ _STEP = 1e-6
 
 def _potential(robot: Robot, poses: np.ndarray, footplate: bool) -> np.ndarray:
     """``V`` (J) of every moving body at poses ``(n, 4)`` (limits not checked)."""
-    g = robot.geometry
-    inertia = robot.inertia
-    joints = inverse_full(g, poses, check_limits=False)
-    frames = limb_frames(g, joints)
-
-    def height(T: np.ndarray, com: np.ndarray) -> np.ndarray:
-        return T[..., 2, :3] @ com + T[..., 2, 3]
-
+    bodies = rigid_bodies(robot, footplate=footplate)
+    T = body_transforms(robot, poses, footplate=footplate)
     V = np.zeros(poses.shape[0])
-    for i in range(3):
-        body = inertia.ups_body[i]
-        V += body.mass_kg * height(frames.ups[:, i, 2], np.array(body.com_m))
-        V += inertia.ups_rod.mass_kg * height(frames.ups[:, i, 3], np.array(inertia.ups_rod.com_m))
-    V += inertia.rpu_body.mass_kg * height(frames.rpu[:, 1], np.array(inertia.rpu_body.com_m))
-    # The RPU rod's data have z along the leg: in its DH frame {2} that is R2^T.
-    R2, _ = dh_row_at_zero(RPU_DH[1])
-    V += inertia.rpu_rod.mass_kg * height(frames.rpu[:, 2], R2.T @ np.array(inertia.rpu_rod.com_m))
-    R_f_m = rotation_f_m(poses[:, 2], poses[:, 3])
-    z_m = poses[:, 1]
-    platform_com = np.array(inertia.platform.com_m)
-    V += inertia.platform.mass_kg * (R_f_m[:, 2, :] @ platform_com + z_m)
-    sensor = robot.force_sensor
-    if footplate and sensor is not None:
-        com_m = sensor.mount_position_m + sensor.mount_rotation @ sensor.footplate_com_m
-        V += sensor.footplate_mass_kg * (R_f_m[:, 2, :] @ com_m + z_m)
+    for b, body in enumerate(bodies):
+        V += body.mass_kg * (T[:, b, 2, :3] @ body.com_b_m + T[:, b, 2, 3])
     return GRAVITY_M_S2 * V
 
 
