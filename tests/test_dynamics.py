@@ -17,13 +17,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from rehabpm.description.mjcf import ModelOptions, Names, build_mjcf
+from rehabpm.description.mjcf import ModelOptions, build_mjcf
 from rehabpm.dynamics import gravity_forces, inverse_dynamics, joint_mass_matrix, task_mass_matrix
 from rehabpm.kinematics import inverse_full, jacobian
 from rehabpm.robot import Robot
 from rehabpm.statics import holding_forces
 from rehabpm.trajectories import paper_movement_1, paper_movement_2
 from rehabpm.twin import Twin, TwinOptions
+from rehabpm.twin.physics import Physics
 from strategies import HOME_REGIONS
 
 ROBOTS = ("paper", "upv_5p_config1")
@@ -60,26 +61,15 @@ class RigidMujoco:
             if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body).endswith("_cross"):
                 model.body_mass[body] = 0.0
                 model.body_inertia[body] = 0.0
+        physics = Physics(model)  # the twin's named indices
         self.robot = robot
         self.model = model
-        self.data = mujoco.MjData(model)
-
-        def joint(name: str) -> int:
-            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-
-        def site(name: str) -> int:
-            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
-
-        self.ups_qpos = np.array(
-            [[model.jnt_qposadr[joint(Names.ups_joint(i + 1, j + 1))] for j in range(3)]
-             for i in range(3)]
-        )  # fmt: skip
-        self.rpu_qpos = np.array(
-            [model.jnt_qposadr[joint(Names.rpu_joint(j + 1))] for j in range(4)]
-        )
-        self.slide_dof = np.array([model.jnt_dofadr[joint(n)] for n in Names.SLIDES])
-        self.tips = [site(Names.ups_tip_site(i + 1)) for i in range(3)]
-        self.anchors = [site(Names.platform_site(i + 1)) for i in range(3)]
+        self.data = physics.data
+        self.ups_qpos = physics.ups_qpos
+        self.rpu_qpos = physics.rpu_qpos
+        self.slide_dof = physics.slide_dof
+        self.tips = physics.tip_sites
+        self.anchors = physics.platform_sites
         assert model.nq == model.nv == 13  # hinges and slides only: qvel is d(qpos)/dt
 
     def joint_vector(self, poses: np.ndarray) -> np.ndarray:
