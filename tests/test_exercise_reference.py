@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import itertools
 import math
-import time
 
 import numpy as np
 import pytest
 
+from cycle_cost import median_cost_ratio
 from rehabpm.components.exercise_reference import ExerciseReference, sample_nominal
 from rehabpm.robot import Robot
 from rehabpm.rt import Clock, ComponentError, OutputPort, PortSpec
@@ -292,10 +292,7 @@ def test_the_cycle_is_cheap(robot):
     bench.inputs["wrench_f"].write([1.0, 0.0, 2.0, 0.0, 0.1, 0.0])
     bench.inputs["hold"].write([0.0])
     bench.run(300)
-    update = bench.ref.update
-    samples = []
-    for _ in range(2000):
-        t0 = time.perf_counter()
-        update()
-        samples.append(time.perf_counter() - t0)
-    assert float(np.median(samples)) < 50e-6  # measured ~10 us; generous for shared CI
+    ratio = median_cost_ratio(bench.ref.update, robot)
+    # Measured 1.33 times inverse on one pose (about 5 us); the bound keeps the old
+    # 5x margin (50 us over a measured 10 us) for shared CI.
+    assert ratio < 6.5, ratio

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import time
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from cycle_cost import median_cost_ratio
 from rehabpm.components.patient_safety import PatientSafety
 from rehabpm.components.safety import SafetyMonitor
 from rehabpm.components.safety_events import (
@@ -366,13 +366,10 @@ def test_the_cycle_is_cheap(robot):
     bench = Bench(robot)
     for _ in range(100):
         bench.step()
-    update = bench.safety.update
-    samples = []
-    for _ in range(2000):
-        t0 = time.perf_counter()
-        update()
-        samples.append(time.perf_counter() - t0)
-    assert float(np.median(samples)) < 100e-6  # measured ~15 us with the fake leg
+    ratio = median_cost_ratio(bench.safety.update, robot)
+    # Measured 3.35 times inverse on one pose (about 15 us) with the fake leg; the
+    # bound keeps the old 6.7x margin (100 us over a measured 15 us).
+    assert ratio < 22.0, ratio
 
 
 # -- the SafetyMonitor's hook ------------------------------------------------------ #
