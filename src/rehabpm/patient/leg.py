@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rehabpm.dynamics.bodies import GRAVITY_M_S2
 from rehabpm.kinematics import Status, inverse
 from rehabpm.kinematics.rotations import rotate_f_m_one, ry, rz
 from rehabpm.patient.model import Patient
@@ -59,7 +60,6 @@ __all__ = [
     "scalar_maps",
 ]
 
-GRAVITY_M_S2 = 9.81
 FOOTPLATE_TOP_M = 0.02
 """Height of the footplate's top (where the sole rests) above the origin of ``{s}``
 (assumed: the lab gives the boot's mass and CoM, not its shape)."""
