@@ -25,6 +25,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from rehabpm.exercises.modes import Mode
 from rehabpm.patient import LEG_JOINT_NAMES
 
 __all__ = ["MOVEMENT_BAND_S", "band_means", "exercise_metrics", "fit_admittance"]
@@ -150,7 +151,7 @@ def exercise_metrics(
             "mean_effort": float(effort[inside].mean()) if inside.any() else math.nan,
             "samples": int(inside.sum()),
         }  # fmt: skip
-    if admittance is not None and admittance.get("mode") not in ("passive", "isometric"):
+    if admittance is not None and admittance.get("mode") not in (Mode.PASSIVE, Mode.ISOMETRIC):
         pose = arrays["/pose_reference"]
         if pose.stamp_ns.size == wrench.stamp_ns.size:
             fits = {}
