@@ -103,9 +103,6 @@ __all__ = [
 AXIS_FORCE_UNIT = "N,N,N m,N m"
 """Unit of a per-axis generalised force ``(Fx, Fz, My, Mz)``."""
 
-_WRENCH_AXES = (0, 2, 4, 5)
-"""Components of ``(Fx, Fy, Fz, Mx, My, Mz)`` that drive ``(x, z, pitch, yaw)``."""
-
 
 class InteractionMode(StrEnum):
     PASSIVE = "passive"
@@ -198,6 +195,15 @@ def exact_discretisation(
     return phi, (float(E[0, 2]), float(E[1, 2]))
 
 
+def _braking_speed(room: float, aT: float, T: float) -> float:
+    """The largest speed from which a profile moving ``v T`` per cycle and slowing by at
+    most ``aT`` (deceleration times period) per cycle stops within ``room``: the
+    discrete ``sqrt(2 a d)``, ``v = a T (sqrt(1/4 + 2 d / (a T^2)) - 1/2)``."""
+    if room <= 0.0:
+        return 0.0
+    return aT * (math.sqrt(0.25 + 2.0 * room / (aT * T)) - 0.5)
+
+
 class Admittance(Component):
     """``wrench_f`` -> ``pose_ref = x0 + e`` with the interaction mode's dynamics."""
 
@@ -285,7 +291,7 @@ class Admittance(Component):
         self._gate_force = p.assist_gating_force_n
         self._cos45 = math.cos(math.pi / 4)
         self._v_max = list(p.max_velocity)
-        self._two_a = [2.0 * a for a in p.limit_deceleration]
+        self._aT = [a * T for a in p.limit_deceleration]
         self._off_lo, self._off_hi = list(p.offset_min), list(p.offset_max)
         self._pose_lo, self._pose_hi = list(p.pose_min), list(p.pose_max)
         self._force_ref_default = list(p.force_ref)
@@ -354,15 +360,6 @@ class Admittance(Component):
         self._q_hi = (g.q_max_m - self.properties.stroke_margin_m).tolist()
         return True
 
-    def _braking_speed(self, k: int, room: float) -> float:
-        """The largest speed from which the pose, moving ``v T`` per cycle and slowing by at
-        most ``a T`` per cycle, stops within ``room``: the discrete ``sqrt(2 a d)``,
-        ``v = a T (sqrt(1/4 + 2 d / (a T^2)) - 1/2)``."""
-        if room <= 0.0:
-            return 0.0
-        aT = 0.5 * self._two_a[k] * self._T
-        return aT * (math.sqrt(0.25 + 2.0 * room / (aT * self._T)) - 0.5)
-
     def _turn_compliant(self, x0: list[float]) -> None:
         """From now on: no stiffness, no reference, no assistance, the compliant damping,
         from the pose last output (latched)."""
@@ -393,7 +390,7 @@ class Admittance(Component):
             F = [0.0, 0.0, 0.0, 0.0]
         else:
             wl = w.tolist()
-            F = [wl[0], wl[2], wl[4], wl[5]]
+            F = [wl[0], wl[2], wl[4], wl[5]]  # (Fx, Fz, My, Mz) drive (x, z, pitch, yaw)
         fresh, fr = self._read_force_ref()
         F_ref = self._force_ref_default if fresh is NO_DATA else fr.tolist()
         fresh, bl = self._read_blocked()
@@ -451,6 +448,7 @@ class Admittance(Component):
         coulomb, v_scale = self._coulomb, self._v_scale
         off_lo, off_hi, pose_lo, pose_hi = self._off_lo, self._off_hi, self._pose_lo, self._pose_hi
         ik_block, limit, assist = self._ik_block, self._limit, self._assist_out
+        aT, T = self._aT, self._T
         s_old = s.copy()
         for k in range(4):
             u = F[k] - F_ref[k]
@@ -475,23 +473,23 @@ class Admittance(Component):
             elif (b > 0.0 and step > 0.0) or (b < 0.0 and step < 0.0):
                 # Blocked (the patient's range of motion near): brake to rest in that
                 # direction within the deceleration, never in one cycle.
-                slower = max(abs(vk) - 0.5 * self._two_a[k] * self._T, 0.0)
+                slower = max(abs(vk) - aT[k], 0.0)
                 v_new = slower if step > 0.0 else -slower
-                s_new = sk + v_new * self._T
+                s_new = sk + v_new * T
             base = x0[k] if absolute else 0.0
             # Speed: the limit, and towards a bound what stops there within the deceleration
             # (the step itself is capped, so the discrete profile stops exactly at the bound).
             step = s_new - sk
             x_now = x0[k] + sk - base
             if step > 0.0:
-                cap = min(self._v_max[k], self._braking_speed(k, pose_hi[k] - x_now))
-                if step > cap * self._T:
-                    s_new = sk + cap * self._T
+                cap = min(self._v_max[k], _braking_speed(pose_hi[k] - x_now, aT[k], T))
+                if step > cap * T:
+                    s_new = sk + cap * T
                     v_new = min(v_new, cap)
             elif step < 0.0:
-                cap = min(self._v_max[k], self._braking_speed(k, x_now - pose_lo[k]))
-                if -step > cap * self._T:
-                    s_new = sk - cap * self._T
+                cap = min(self._v_max[k], _braking_speed(x_now - pose_lo[k], aT[k], T))
+                if -step > cap * T:
+                    s_new = sk - cap * T
                     v_new = max(v_new, -cap)
             e = s_new - base
             lim = 0
@@ -573,7 +571,7 @@ class Admittance(Component):
                 room = q_prev[j] - self._q_lo[j]
             else:
                 continue
-            cap = T * aT * (math.sqrt(0.25 + 2.0 * room / (aT * T)) - 0.5) if room > 0.0 else 0.0
+            cap = T * _braking_speed(room, aT, T)  # the largest step, m per cycle
             if abs(dq) > cap:
                 ratio = min(ratio, cap / abs(dq))
         if ratio >= 1.0:
