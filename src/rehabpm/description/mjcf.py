@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rehabpm.dynamics.bodies import GRAVITY_M_S2
 from rehabpm.kinematics.limbs import R_F_0, R_M_4, RPU_DH, UPS_DH, dh_row_at_zero
 from rehabpm.kinematics.rotations import ry
 from rehabpm.patient import LEG_JOINT_NAMES
@@ -242,7 +243,7 @@ def build_mjcf(
     root = ET.Element("mujoco", model=f"rehabpm_{robot.name}")
     ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
     opt = ET.SubElement(
-        root, "option", timestep=repr(options.timestep_s), gravity="0 0 -9.81",
+        root, "option", timestep=repr(options.timestep_s), gravity=f"0 0 {-GRAVITY_M_S2!r}",
         integrator="implicitfast", solver="Newton", tolerance=repr(options.solver_tolerance),
         iterations=str(options.solver_iterations),
     )  # fmt: skip

@@ -30,7 +30,8 @@ from rehabpm.robot import BodyInertia, Robot
 __all__ = ["GRAVITY_M_S2", "RigidBody", "body_transforms", "rigid_bodies"]
 
 GRAVITY_M_S2 = 9.81
-"""The twin's gravity (``description/mjcf.py``), along ``-Z_f``."""
+"""Gravity along ``-Z_f``, m/s^2: the one value the twin (``description/mjcf.py``), the
+statics, the dynamics and the leg use."""
 
 
 @dataclass(frozen=True)
