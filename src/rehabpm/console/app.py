@@ -28,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import math
 import re
 from datetime import datetime
 from pathlib import Path
@@ -161,17 +160,6 @@ def _remote(request: Request) -> str | None:
 
 def _iso(value: datetime | None) -> str | None:
     return None if value is None else value.isoformat()
-
-
-def _finite(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (JSON has no NaN)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _bases() -> list[str]:
@@ -382,7 +370,7 @@ def create_app(
 
     def page(request: Request, name: str, status_code: int = 200, **context: Any) -> Response:
         login = getattr(request.state, "login", None)
-        data = json.dumps(_finite(context.pop("data", {})))
+        data = json.dumps(runner.json_safe(context.pop("data", {})))
         # Inside <script type="application/json">: no "</script>" may close it early.
         data = data.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
         return templates.TemplateResponse(
@@ -538,7 +526,7 @@ def create_app(
         from rehabpm.sessions.report import progress
 
         patients.get_patient(db, code)
-        return _finite(progress(db, code))
+        return runner.json_safe(progress(db, code))
 
     @app.post("/api/patients/{code}/calibrate", status_code=202)
     def calibrate(request: Request, code: str) -> dict:
@@ -577,7 +565,7 @@ def create_app(
     @app.get("/api/sessions")
     def session_list(request: Request, patient: str | None = None) -> list[dict]:
         _login(request)
-        return _finite(_sessions(db, code=patient))
+        return runner.json_safe(_sessions(db, code=patient))
 
     @app.get("/api/sessions/{session_id}")
     def session_get(request: Request, session_id: int) -> dict:
@@ -585,7 +573,7 @@ def create_app(
         found = _sessions(db, session_id=session_id, full=True)
         if not found:
             raise HTTPException(status_code=404, detail=f"no session {session_id}")
-        return _finite(found[0])
+        return runner.json_safe(found[0])
 
     @app.post("/api/sessions/{session_id}/notes")
     def session_notes(request: Request, session_id: int, body: NotesIn) -> dict:
@@ -608,7 +596,7 @@ def create_app(
     @app.get("/api/run")
     def run_state(request: Request) -> dict:
         _login(request)
-        return _finite({**runs.describe(), "events": runs.events()})
+        return runner.json_safe({**runs.describe(), "events": runs.events()})
 
     @app.post("/api/run/pause")
     def run_pause(request: Request) -> dict:
@@ -643,7 +631,7 @@ def create_app(
             note, request, "session.estop", run.get("patient") or "",
             {"session_id": run.get("session_id"), "requested_monotonic_s": requested},
         )  # fmt: skip
-        return _finite({**run, "requested_monotonic_s": requested})
+        return runner.json_safe({**run, "requested_monotonic_s": requested})
 
     # -- the API: the engineer's --------------------------------------------------------
 
@@ -716,7 +704,7 @@ def create_app(
                     return
                 message = runs.live_message(seq, idle_scene=wanted["builder"])
                 seq = message["seq"]
-                await websocket.send_text(json.dumps(_finite(message), allow_nan=False))
+                await websocket.send_text(json.dumps(runner.json_safe(message), allow_nan=False))
                 # On a fixed schedule (the work of a message does not slow the rate);
                 # late by more than a period: start again from now.
                 due = max(due + (LIVE_PERIOD_S if runs.active else LIVE_PERIOD_IDLE_S),
