@@ -265,13 +265,11 @@ def run_session(
     except BaseException as exc:
         status = "fault" if isinstance(exc, Exception) else "aborted"
         reason = f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
         _finish(db, session_id, status, reason, operator)
         emit("session_finished", {"session_id": session_id, "status": status,
                                   "stop_reason": reason})  # fmt: skip
-        raise
-    _finish(db, session_id, status, reason, operator)
-    emit("session_finished", {"session_id": session_id, "status": status,
-                              "stop_reason": reason})  # fmt: skip
     return session_id
 
 
