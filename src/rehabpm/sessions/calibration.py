@@ -32,7 +32,7 @@ from rehabpm.run import Attachment
 from rehabpm.sessions.audit import record
 from rehabpm.sessions.db import Database, SessionsError
 from rehabpm.sessions.models import RomCalibration, utc_now
-from rehabpm.sessions.patients import file_model, get_patient
+from rehabpm.sessions.patients import KNEE, file_model, get_patient
 from rehabpm.sessions.settings import get_setting
 
 __all__ = [
@@ -121,8 +121,8 @@ def calibrate_range(
         "duration_s": duration,
         "start_deg": measured[2],
         "file_range_deg": [
-            math.degrees(float(hands.range_of_motion.min_rad[1])),
-            math.degrees(float(hands.range_of_motion.max_rad[1])),
+            math.degrees(float(hands.range_of_motion.min_rad[KNEE])),
+            math.degrees(float(hands.range_of_motion.max_rad[KNEE])),
         ],
         "therapist_torque_nm": [
             list(THERAPIST_PROFILE.times_s),

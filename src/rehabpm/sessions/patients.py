@@ -20,7 +20,7 @@ import numpy as np
 from sqlalchemy import select
 
 from rehabpm.paths import PATIENTS, patient_file
-from rehabpm.patient.model import Patient, PatientFileError, RangeOfMotion
+from rehabpm.patient.model import KNEE, Patient, PatientFileError, RangeOfMotion
 from rehabpm.sessions.audit import record
 from rehabpm.sessions.db import Database, SessionsError
 from rehabpm.sessions.models import PatientRecord, RomCalibration, utc_now
@@ -39,8 +39,6 @@ __all__ = [
 
 CODE_PATTERN = r"^[A-Z]{1,4}-[0-9]{3,6}$"
 """A pseudonymised code (``P-0004``): 1-4 capitals, a hyphen, 3-6 digits; never a name."""
-KNEE = 1
-"""Knee flexion's index in ``LEG_JOINT_NAMES``."""
 SEXES = ("female", "male")
 
 
