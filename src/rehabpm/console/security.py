@@ -38,6 +38,8 @@ from starlette.requests import HTTPConnection
 from starlette.responses import JSONResponse, RedirectResponse, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from rehabpm.sessions.accounts import ENGINEER, ROLES, THERAPIST, has_role
+
 __all__ = [
     "CSRF_FIELD",
     "CSRF_HEADER",
@@ -52,10 +54,6 @@ __all__ = [
     "require_role",
     "session_secret",
 ]
-
-THERAPIST = "therapist"
-ENGINEER = "engineer"
-ROLES = (THERAPIST, ENGINEER)
 
 CSRF_HEADER = "X-CSRF-Token"
 CSRF_FIELD = "csrf_token"
@@ -166,7 +164,7 @@ def require_role(login: Login, role: str) -> None:
     every role)."""
     from fastapi import HTTPException
 
-    if login.role == role or login.role == ENGINEER:
+    if has_role(login.role, role):
         return
     raise HTTPException(status_code=403, detail=f"only an {role} may do this")
 

@@ -30,6 +30,7 @@ __all__ = [
     "authenticate",
     "create_account",
     "get_account",
+    "has_role",
     "hash_password",
     "initialise",
     "list_accounts",
@@ -150,6 +151,12 @@ def set_password(db: Database, username: str, password: str) -> None:
         record(session, username, "account.password", username)
 
 
+def has_role(held: str, needed: str) -> bool:
+    """Whether an account with the role ``held`` may do what needs ``needed`` (an engineer
+    has every role)."""
+    return held == needed or held == ENGINEER
+
+
 def require_role(db: Database, username: str, role: str) -> Account:
     """The active account ``username`` if it has ``role`` (an engineer has every role).
 
@@ -159,7 +166,7 @@ def require_role(db: Database, username: str, role: str) -> Account:
     account = get_account(db, username)
     if account is None or not account.active:
         raise SessionsError(f"{username!r}: no active account")
-    if account.role != role and account.role != ENGINEER:
+    if not has_role(account.role, role):
         raise SessionsError(f"{username!r} is a {account.role}; this needs a {role}")
     return account
 
