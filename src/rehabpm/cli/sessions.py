@@ -33,15 +33,15 @@ session_app = typer.Typer(
     no_args_is_help=True,
 )
 
-USERNAME = r"^[a-z][a-z0-9_.-]{2,31}$"
-
 
 def _default_user() -> str:
+    from rehabpm.sessions.accounts import USERNAME_PATTERN
+
     try:
         name = getpass.getuser().lower()
     except (OSError, KeyError):
         return "engineer"
-    return name if re.fullmatch(USERNAME, name) else "engineer"
+    return name if re.fullmatch(USERNAME_PATTERN, name) else "engineer"
 
 
 DbOption = Annotated[
