@@ -57,12 +57,12 @@ class KneeLoad(Component):
         self._T = self.resources["clock"].period_s
         self._beta = self._T / (self.properties.filter_s + self._T)
         sensor = leg.robot.force_sensor
-        R_m_s = sensor.mount_rotation.tolist()
-        self._R_m_s = R_m_s
         self._p_m_s = leg.p_m_sensor.tolist()
         self._p_m_ankle = leg.p_m_ankle.tolist()
-        rest = leg.rest_wrench_s(leg.start_pose).tolist()
-        self._rest_s = rest
+        # The resting leg's wrench is constant in {s}, hence in {m}: turned once, here.
+        R_m_s, rest_s = sensor.mount_rotation, leg.rest_wrench_s(leg.start_pose)
+        self._rest_force_m = (R_m_s @ rest_s[:3]).tolist()
+        self._rest_moment_m = (R_m_s @ rest_s[3:]).tolist()
         self._reads = (self.input("wrench_raw_f").reader(), self.input("pose").reader())
         self._read_angles = self.input("leg_angles_in").reader()
         self._out_load = self.output("knee_load")
@@ -74,13 +74,6 @@ class KneeLoad(Component):
         self._rate = [0.0] * 4
         self._acc = [0.0] * 4
         return True
-
-    def _s_to_f(self, th: float, ps: float, v) -> tuple[float, float, float]:
-        R = self._R_m_s
-        m = (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
-             R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
-             R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])  # fmt: skip
-        return rotate_f_m_one(th, ps, m)
 
     def update_hook(self) -> None:
         read_wrench, read_pose = self._reads
@@ -111,9 +104,8 @@ class KneeLoad(Component):
             return  # the sensor is slower than the loop: the estimate changes with its samples
         th, ps = pose[2], pose[3]
         w = w.tolist()
-        rest = self._rest_s
-        rf = self._s_to_f(th, ps, rest[:3])
-        rm = self._s_to_f(th, ps, rest[3:])
+        rf = rotate_f_m_one(th, ps, self._rest_force_m)
+        rm = rotate_f_m_one(th, ps, self._rest_moment_m)
         # The foot's load on the plate, moment about the sensor's origin, {f}.
         fx, fy, fz = w[0] + rf[0], w[1] + rf[1], w[2] + rf[2]
         mx, my, mz = w[3] + rm[0], w[4] + rm[1], w[5] + rm[2]
