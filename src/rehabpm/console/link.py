@@ -59,6 +59,7 @@ from rehabpm.components.operator import (
 )
 from rehabpm.rt import ConnectionSpec
 from rehabpm.rt.shm import SharedBlock, SharedRing, new_name
+from rehabpm.rt.sidecar import process_alive
 
 __all__ = [
     "COMMAND_FIELDS",
@@ -216,7 +217,7 @@ class OperatorChannel:
             RuntimeError: the runner (``spec["runner_pid"]``) is still alive: it owns them.
         """
         pid = int(spec["runner_pid"])
-        if _alive(pid):
+        if process_alive(pid):
             raise RuntimeError(f"operator channel: runner {pid} is alive and owns its segments")
         removed = []
         for part in ("commands", "live", "events", "status"):
@@ -299,7 +300,7 @@ class OperatorChannel:
 
     def runner_alive(self, pid: int | None = None) -> bool:
         """Whether the runner's process (``pid``, default the channel's) still exists."""
-        return _alive(self.runner_pid if pid is None else int(pid))
+        return process_alive(self.runner_pid if pid is None else int(pid))
 
     @property
     def live_dropped(self) -> int:
@@ -383,16 +384,6 @@ class OperatorChannel:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it exists, owned by someone else
-        return True
-    return True
 
 
 class OperatorAttachment:

@@ -47,9 +47,26 @@ __all__ = [
     "SidecarError",
     "SidecarProcess",
     "can_fork",
+    "process_alive",
     "run_sidecar",
     "sidecar_main",
 ]
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` (on this host) still runs: it answers signal 0 and is not
+    a zombie (a dead child its parent has not reaped yet answers the signal too)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):  # no /proc: the signal's answer stands
+        return True
+    return state not in ("Z", "X")
 
 
 class SidecarError(RuntimeError):

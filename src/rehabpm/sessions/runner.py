@@ -28,6 +28,7 @@ from rehabpm.exercises import ExerciseError, prepare_exercise, run_exercise
 from rehabpm.exercises.modes import LIMITS, Mode
 from rehabpm.exercises.session import END_S
 from rehabpm.patient.model import Patient
+from rehabpm.rt.sidecar import process_alive
 from rehabpm.run import Attachment, software_version
 from rehabpm.sessions.audit import record
 from rehabpm.sessions.db import Database, SessionsError
@@ -273,20 +274,6 @@ def run_session(
     return session_id
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie (a dead child not yet reaped) answers the signal too
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state not in ("Z", "X")
-
-
 def recover_sessions(db: Database) -> list[int]:
     """Mark ``aborted`` the sessions still ``running`` whose runner process (on this host)
     is gone; returns their ids."""
@@ -298,7 +285,7 @@ def recover_sessions(db: Database) -> list[int]:
             pid, where = row.settings.get("runner_pid"), row.settings.get("runner_host")
             if where not in (None, host):
                 continue  # another machine's runner: not ours to judge
-            if isinstance(pid, int) and _alive(pid):
+            if isinstance(pid, int) and process_alive(pid):
                 continue
             row.status, row.ended_at = "aborted", utc_now()
             row.stop_reason = f"the runner (pid {pid}) ended without finishing the session"
