@@ -255,6 +255,22 @@ def test_pause_resume_and_the_stop_button(console):
     assert {"session.pause", "session.resume", "session.estop", "session.start"} <= set(actions)
 
 
+def test_a_killed_runner_leaves_no_shared_memory_and_its_session_aborted(console):
+    _, db, http = console
+    started = http.post("/api/sessions", json={"patient": "P-0001", "program": PROGRAM})
+    assert started.status_code == 202, started.text
+    run = wait_for(http, lambda r: r["state"] == "running" and r["rows"] >= 50)  # 1 s in
+    # The segments the runner maps: its operator channel's commands, live rows, events, status.
+    maps = Path(f"/proc/{run['runner_pid']}/maps").read_text().split()
+    made = {Path(w).name for w in maps if w.startswith("/dev/shm/rehabpm_op")}
+    assert len(made) == 4, made
+    os.kill(run["runner_pid"], signal.SIGKILL)
+    run = wait_for(http, lambda r: r["state"] in ("finished", "failed"))
+    assert run["state"] == "failed" and "-9" in run["error"], run
+    assert not any((Path("/dev/shm") / name).exists() for name in made)
+    assert get_session(db, run["session_id"]).status == "aborted"
+
+
 def test_the_range_of_motion_is_calibrated_and_accepted_from_the_console(console):
     _, db, http = console
     assert http.post("/api/patients", json={"code": "P-0003", "consent": True,

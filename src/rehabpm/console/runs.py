@@ -562,11 +562,20 @@ class RunManager:
             run.error = f"the runner exited with code {run.process.returncode}: " + _tail(
                 run.log_file
             )
-        run.state = RunState.FAILED if run.error else RunState.FINISHED
         channel, run.channel = run.channel, None
-        run.done.set()
         if channel is not None:
+            spec = channel.spec
             channel.close()
+            if run.process.returncode is not None:
+                # A runner that was killed could not unlink its shared memory (its resource
+                # tracker usually does; one that ended normally did: nothing is left then).
+                OperatorChannel.remove_segments(spec)
+        if run.process.returncode not in (0, None):
+            from rehabpm.sessions.runner import recover_sessions
+
+            recover_sessions(self.db)  # its session, left "running": "aborted"
+        run.state = RunState.FAILED if run.error else RunState.FINISHED
+        run.done.set()
 
 
 def _session_events(db: Any, session_id: int) -> list[dict]:
