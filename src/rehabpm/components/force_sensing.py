@@ -61,6 +61,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field
 
 from rehabpm.components._common import NO_DATA, pose_port
+from rehabpm.dynamics.bodies import GRAVITY_M_S2
 from rehabpm.hardware.force import FAULTY, ForceStatus
 from rehabpm.rt import Component, ComponentError, PortSpec
 from rehabpm.schema import NonNegative, Positive
@@ -69,8 +70,6 @@ __all__ = ["WRENCH_UNIT", "ForceSensing", "ForceSensingProperties"]
 
 WRENCH_UNIT = "N,N,N,N m,N m,N m"
 """Unit of a wrench port ``(Fx, Fy, Fz, Mx, My, Mz)``."""
-
-GRAVITY_M_S2 = 9.81
 
 _FAULTY = int(FAULTY)
 _STALE = int(ForceStatus.STALE)
