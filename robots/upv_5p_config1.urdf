@@ -130,7 +130,7 @@
     <parent link="ups1_sphere1" />
     <child link="ups1_sphere2" />
     <axis xyz="0.0 1.0 0.0" />
-    <limit lower="0.9075712110370513" upper="2.234021442552742" effort="0.0" velocity="0.0" />
+    <limit lower="0.8948307320039091" upper="2.2212809635195994" effort="0.0" velocity="0.0" />
   </joint>
   <link name="ups1_sphere2">
     <inertial>
@@ -254,7 +254,7 @@
     <parent link="ups2_sphere1" />
     <child link="ups2_sphere2" />
     <axis xyz="0.0 1.0 0.0" />
-    <limit lower="1.2855355011433118" upper="2.6119857326590026" effort="0.0" velocity="0.0" />
+    <limit lower="1.3144437828542341" upper="2.6408940143699247" effort="0.0" velocity="0.0" />
   </joint>
   <link name="ups2_sphere2">
     <inertial>
@@ -378,7 +378,7 @@
     <parent link="ups3_sphere1" />
     <child link="ups3_sphere2" />
     <axis xyz="0.0 1.0 0.0" />
-    <limit lower="0.5296069209307908" upper="1.8560571524464813" effort="0.0" velocity="0.0" />
+    <limit lower="0.5236367537155471" upper="1.8500869852312376" effort="0.0" velocity="0.0" />
   </joint>
   <link name="ups3_sphere2">
     <inertial>

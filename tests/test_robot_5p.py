@@ -110,7 +110,7 @@ def test_ellipse_check_refuses_only_the_velocity_step_at_5_s(robot, ellipse) -> 
     )
     assert check.samples == len(ellipse)
     assert check.max_condition == pytest.approx(13.76, abs=0.01)
-    assert check.min_det_ratio == pytest.approx(0.755, abs=0.001)
+    assert check.min_det_ratio == pytest.approx(0.768, abs=0.001)  # of det J at home
     assert check.q_min_margin_m == pytest.approx(0.0050, abs=1e-4)
     # Away from row 500 the joint accelerations are below 0.07 m/s^2.
     q = inverse(robot.geometry, ellipse).q
@@ -179,3 +179,47 @@ def test_commands_accept_it(robot, tmp_path) -> None:
     assert result.exit_code == 0, result.output
     # The committed robots/upv_5p_config1.urdf is this command's output.
     assert urdf.read_text() == (REPO / "robots" / f"{NAME}.urdf").read_text()
+
+
+def test_bundled_ellipse_is_the_published_file() -> None:
+    bundled = REPO / "trajectories" / "upv_labc_ref_cart.txt"
+    published = LABC / "ref_cart.txt"
+    if not published.is_file():
+        pytest.skip(f"the lab's ellipse reference not found at {published}")
+    assert bundled.read_bytes() == published.read_bytes()
+
+
+def test_ellipse_as_rows_trajectory_passes_the_check_close_to_the_file(robot, ellipse) -> None:
+    """The smoothed, splined rows pass the check and stay within 1.3 mm of the file."""
+    from rehabpm.kinematics import inverse as ik
+    from rehabpm.trajectories import rows_trajectory
+
+    trajectory = rows_trajectory(robot.geometry, "upv_labc_ref_cart")
+    assert trajectory.hold == 10
+    assert trajectory.duration_s == pytest.approx(52.3)
+    # It starts (and ends) at rest at the file's first row, the robot's home pose.
+    np.testing.assert_allclose(trajectory.pose(0.0), ellipse[0], atol=1e-12)
+    np.testing.assert_allclose(trajectory.pose(trajectory.duration_s), ellipse[-1], atol=1e-12)
+    np.testing.assert_allclose(robot.geometry.home_pose, ellipse[0], atol=0)
+    times = (np.arange(len(ellipse)) + trajectory.hold) * 0.01
+    poses = np.array([trajectory.pose(t) for t in times])
+    deviation = np.abs(poses - ellipse)
+    assert deviation[:, 0].max() == pytest.approx(1.30e-3, abs=0.05e-3)  # at the step
+    assert deviation[600:5100].max() < 6e-5  # elsewhere
+    # Joint accelerations at 1 kHz below a fifth of the check's limit.
+    t = np.arange(0.0, trajectory.duration_s, 1e-3)
+    q = ik(robot.geometry, np.array([trajectory.pose(x) for x in t])).q
+    assert np.abs(np.diff(q, 2, axis=0)).max() / 1e-6 < 0.2
+
+
+def test_rows_refuse_bad_files(tmp_path) -> None:
+    from rehabpm.trajectories import load_rows
+
+    with pytest.raises(FileNotFoundError, match="no file"):
+        load_rows(tmp_path / "missing.txt")
+    (tmp_path / "three.txt").write_text("0 0.9 0\n0 0.9 0\n")
+    with pytest.raises(ValueError, match=r"three\.txt: expected at least 2 rows of 4 numbers"):
+        load_rows(tmp_path / "three.txt")
+    (tmp_path / "nan.txt").write_text("0 0.9 0 0\n0 nan 0 0\n")
+    with pytest.raises(ValueError, match="non-finite value in row 2"):
+        load_rows(tmp_path / "nan.txt")

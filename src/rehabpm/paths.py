@@ -16,9 +16,11 @@ __all__ = [
     "PROGRAMS",
     "REPO",
     "ROBOTS",
+    "TRAJECTORIES",
     "deployment_file",
     "patient_file",
     "program_file",
+    "trajectory_file",
 ]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,6 +36,13 @@ PROGRAMS = (
     else Path(__file__).resolve().parent / "programs"
 )
 """Bundled therapy programs (docs/sessions.md); an installed wheel carries them in the package."""
+
+TRAJECTORIES = (
+    REPO / "trajectories"
+    if (REPO / "trajectories").is_dir()
+    else Path(__file__).resolve().parent / "trajectories"
+)
+"""Bundled reference trajectories (rows of poses, trajectories/README.md)."""
 
 PAPER_DEPLOYMENT = DEPLOYMENTS / "paper_pid.toml"
 """The paper's control scheme (Fig. 7) with its PID, on the robot of the paper."""
@@ -61,3 +70,18 @@ def patient_file(name: str) -> Path:
 def program_file(name: str) -> Path:
     """Path of a bundled therapy program, e.g. ``program_file("knee_rehab_basic")``."""
     return _bundled(PROGRAMS, name, "program")
+
+
+def trajectory_file(name: str) -> Path:
+    """A bundled reference trajectory by name (``"upv_labc_ref_cart"``), or a path to one."""
+    candidate = Path(name)
+    if candidate.suffix and candidate.is_file():
+        return candidate
+    path = TRAJECTORIES / (name if name.endswith(".txt") else f"{name}.txt")
+    if not path.is_file():
+        known = sorted(p.stem for p in TRAJECTORIES.glob("*.txt"))
+        raise FileNotFoundError(
+            f"no trajectory file {name!r}: not a file, nor a bundled one "
+            f"(known: {', '.join(known)})"
+        )
+    return path

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -27,13 +28,16 @@ __all__ = [
     "Hold",
     "PaperMovement1",
     "PaperMovement2",
+    "SampledRows",
     "Sinusoid",
     "Trajectory",
     "TrajectoryError",
     "check_trajectory",
+    "load_rows",
     "paper_movement_1",
     "paper_movement_2",
     "pose_vector",
+    "rows_trajectory",
     "smoothstep",
 ]
 
@@ -307,6 +311,102 @@ def _fields(obj) -> dict:
 
 
 # --------------------------------------------------------------------------- #
+# A reference given as rows (a file)
+# --------------------------------------------------------------------------- #
+
+
+def load_rows(path: str | Path) -> np.ndarray:
+    """Rows ``x z pitch yaw`` (m, m, rad, rad) of a whitespace-separated text file, ``(n, 4)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not numbers, not 4 columns, fewer than 2 rows or a non-finite value
+            (the file and the row named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"trajectory rows: no file {path}")
+    try:
+        rows = np.loadtxt(path, dtype=float, ndmin=2)
+    except ValueError as exc:
+        raise ValueError(f"{path}: expected rows of 4 numbers (x z pitch yaw): {exc}") from exc
+    if rows.shape[1] != 4 or rows.shape[0] < 2:
+        raise ValueError(
+            f"{path}: expected at least 2 rows of 4 numbers (x z pitch yaw), got {rows.shape}"
+        )
+    bad = ~np.all(np.isfinite(rows), axis=1)
+    if np.any(bad):
+        raise ValueError(f"{path}: non-finite value in row {int(np.argmax(bad)) + 1}")
+    return rows
+
+
+class SampledRows:
+    """Poses given as rows at a fixed period, smoothed and interpolated by a cubic spline.
+
+    A recorded or published reference may start or stop with a step in velocity
+    (the lab's ellipse starts with x already moving at 0.08 m/s): followed as
+    published, that is an infinite acceleration. So the rows are first held
+    for half a smoothing window at each end, then filtered by a normalised
+    Hann window ``smoothing_s`` long (zero phase: no delay), then interpolated
+    by a cubic spline with zero velocity at both ends (``scipy.interpolate.
+    CubicSpline``, ``bc_type="clamped"``): position, velocity and acceleration
+    are continuous. A velocity step becomes a ramp about ``smoothing_s / 2``
+    long; a slow motion is barely changed (a 7.85 s ellipse's amplitude by
+    about 0.1 %). ``smoothing_s = 0`` only splines the rows.
+
+    Time 0 is the first (held) row: row ``k`` of the file is at
+    ``t = (k + hold) * period_s``, ``hold = round(smoothing_s / (2 period_s))``;
+    the trajectory lasts ``(n - 1 + 2 hold) * period_s`` and then holds its
+    last pose.
+    """
+
+    def __init__(self, rows: object, period_s: float, smoothing_s: float = 0.2) -> None:
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != 4 or rows.shape[0] < 2:
+            raise ValueError(f"SampledRows: expected (n >= 2, 4) rows, got shape {rows.shape}")
+        if not np.all(np.isfinite(rows)):
+            raise ValueError("SampledRows: non-finite rows")
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise ValueError(f"SampledRows.period_s: expected a positive time, got {period_s}")
+        if not (math.isfinite(smoothing_s) and smoothing_s >= 0.0):
+            raise ValueError(f"SampledRows.smoothing_s: expected a time >= 0, got {smoothing_s}")
+        from scipy.interpolate import CubicSpline
+        from scipy.signal.windows import hann
+
+        self.period_s = float(period_s)
+        self.smoothing_s = float(smoothing_s)
+        self.hold = round(smoothing_s / (2.0 * period_s))
+        padded = np.concatenate([
+            np.repeat(rows[:1], self.hold, axis=0), rows, np.repeat(rows[-1:], self.hold, axis=0)
+        ])  # fmt: skip
+        if self.hold > 0:
+            window = hann(2 * self.hold + 3)[1:-1]  # 2 hold + 1 non-zero taps
+            window /= window.sum()
+            edges = np.concatenate([
+                np.repeat(padded[:1], self.hold, axis=0), padded,
+                np.repeat(padded[-1:], self.hold, axis=0),
+            ])  # fmt: skip
+            padded = np.stack(
+                [np.convolve(edges[:, i], window, mode="valid") for i in range(4)], axis=1
+            )
+        self.rows = padded
+        self.duration_s = (len(padded) - 1) * self.period_s
+        times = np.arange(len(padded)) * self.period_s
+        spline = CubicSpline(times, padded, axis=0, bc_type="clamped")
+        # Per interval k and coordinate i: c[0..3][k][i] of sum_j c_j (t - t_k)^(3 - j).
+        self._c = [spline.c[j].tolist() for j in range(4)]
+        self._last = len(padded) - 2
+        self.start = tuple(float(v) for v in padded[0])
+
+    def pose(self, t_s: float) -> np.ndarray:
+        t = min(max(t_s, 0.0), self.duration_s)
+        k = min(int(t / self.period_s), self._last)
+        d = t - k * self.period_s
+        c0, c1, c2, c3 = self._c[0][k], self._c[1][k], self._c[2][k], self._c[3][k]
+        return np.array([((c0[i] * d + c1[i]) * d + c2[i]) * d + c3[i] for i in range(4)])
+
+
+# --------------------------------------------------------------------------- #
 # Checks before motion
 # --------------------------------------------------------------------------- #
 
@@ -414,6 +514,26 @@ def paper_movement_1(geometry, **parameters) -> PaperMovement1:
     movement = PaperMovement1(**parameters)
     check_trajectory(movement, geometry, duration_s=movement.duration_s)
     return movement
+
+
+def rows_trajectory(
+    geometry, file: str | Path, *, period_s: float = 0.01, smoothing_s: float = 0.2
+) -> SampledRows:
+    """The rows of ``file`` (a path or a bundled name, :func:`rehabpm.paths.trajectory_file`)
+    as a :class:`SampledRows`, checked by :func:`check_trajectory` on ``geometry``.
+
+    Raises:
+        FileNotFoundError: no such file nor bundled trajectory.
+        ValueError: the file is not rows of 4 finite numbers.
+        TrajectoryError: a sample leaves the limits, comes too close to a singularity
+            or moves too fast.
+    """
+    from rehabpm.paths import trajectory_file
+
+    rows = load_rows(trajectory_file(str(file)))
+    trajectory = SampledRows(rows, period_s, smoothing_s)
+    check_trajectory(trajectory, geometry, duration_s=trajectory.duration_s)
+    return trajectory
 
 
 def paper_movement_2(geometry, **parameters) -> PaperMovement2:

@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from rehabpm.components._common import pose_port
 from rehabpm.rt import Component
-from rehabpm.schema import Finite4, Positive
+from rehabpm.schema import Finite4, NonNegative, Positive
 from rehabpm.trajectories import (
     Hold,
     Sinusoid,
@@ -16,6 +16,7 @@ from rehabpm.trajectories import (
     TrajectoryError,
     paper_movement_1,
     paper_movement_2,
+    rows_trajectory,
 )
 
 
@@ -43,9 +44,23 @@ class PaperMovementSpec(BaseModel):
     parameters: dict = {}
 
 
+class RowsSpec(BaseModel):
+    """``kind = "rows"``: poses from a file of rows ``x z pitch yaw`` (a path, or the name of
+    a bundled one in ``trajectories/``), one every ``period_s``, smoothed over ``smoothing_s``
+    (:class:`rehabpm.trajectories.SampledRows`)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["rows"]
+    file: str
+    period_s: Positive = 0.01
+    smoothing_s: NonNegative = 0.2
+
+
 class CartesianReferenceProperties(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    trajectory: Annotated[SinusoidSpec | HoldSpec | PaperMovementSpec, Field(discriminator="kind")]
+    trajectory: Annotated[
+        SinusoidSpec | HoldSpec | PaperMovementSpec | RowsSpec, Field(discriminator="kind")
+    ]
     start_pose: Finite4 | None = None
     """Where the trajectory starts; default: the robot's home pose."""
 
@@ -72,6 +87,14 @@ class CartesianReference(Component):
             except (TrajectoryError, TypeError, ValueError) as exc:
                 # Refused before motion: the component stays PreOperational.
                 self.error_reason = f"{spec.kind}: {exc}"
+                return False
+        elif spec.kind == "rows":
+            try:
+                self.trajectory = rows_trajectory(
+                    geometry, spec.file, period_s=spec.period_s, smoothing_s=spec.smoothing_s
+                )
+            except (TrajectoryError, OSError, ValueError) as exc:
+                self.error_reason = f"rows: {exc}"
                 return False
         elif spec.kind == "hold":
             self.trajectory = Hold(start)
