@@ -1,4 +1,4 @@
-"""Inverse dynamics of the closed chain, by virtual power (Lagrange-d'Alembert).
+"""Inverse dynamics of the closed chain, by virtual power (Lagrange-d'Alembert), vectorised.
 
 For every virtual pose velocity ``delta`` the actuator forces ``f`` ``(4,)``
 (N, positive extending) do the virtual power of the bodies' inertial and
@@ -14,51 +14,32 @@ Jacobian of body ``b``'s centre of mass and ``J_wb`` of its angular velocity
 centre of mass. The bodies are :mod:`rehabpm.dynamics.bodies` (the twin's).
 The passive joints are ideal (no friction), so they do no virtual work.
 
-Body motion from the closed-form body poses ``T_f_b(pose)`` (inverse_full,
-limb_frames), by finite differences that are exact to rounding for this use:
-
-- along the curve ``c(s) = pose + s pose_dot + s^2/2 pose_ddot``, ``d/ds`` of
-  ``T_f_b(c(s))`` at 0 is the body's velocity and ``d^2/ds^2`` its
-  acceleration (the chain rule gives ``J_b pose_ddot + pose_dot^T H_b
-  pose_dot`` either way); five-point stencils, truncation ``O(h^4)``, with
-  ``h`` = :data:`CURVE_STEP_S` shortened at high speed so the neighbours stay
-  within about 1 mm and 1 mrad; ``w^ = R' R^T``, ``alpha^ = skew(R'' R^T)``;
-- ``J_b``, ``J_wb``: central differences of step :data:`JACOBIAN_STEP` per pose
-  coordinate (as :mod:`rehabpm.statics` differentiates ``V``).
-
-Against MuJoCo's inverse dynamics of the same bodies the forces agree to about
-1e-9 of the force and 1e-7 of its inertial part (``tests/test_dynamics.py``,
-``docs/dynamics.md``). One call evaluates the body poses at ``13 n`` poses in
-one vectorised batch.
+The arithmetic is :func:`rehabpm.dynamics.fast.chain_forces`, every body's
+velocity and acceleration in closed form, here on numpy arrays of samples
+(the same code :class:`rehabpm.dynamics.DynamicsModel` runs on floats): one
+derivation. These functions add the checks at the boundary (shapes, finite
+values, reachable and non-singular poses). Against MuJoCo's inverse dynamics
+of the same bodies the forces agree to about 1e-9 of the force
+(``tests/test_dynamics.py``); against numerical differentiation of the body
+poses ``T_f_b(pose)`` (:func:`rehabpm.dynamics.body_transforms`) to about
+1e-11 (``tests/test_dynamics_fast.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rehabpm.dynamics.bodies import GRAVITY_M_S2, body_transforms, rigid_bodies
+from rehabpm.dynamics.bodies import GRAVITY_M_S2
+from rehabpm.dynamics.fast import NUMPY_FUNCTIONS, ChainConstants, chain_forces
 from rehabpm.kinematics import Status, inverse_full, jacobian
 from rehabpm.robot import Robot
 
 __all__ = [
-    "CURVE_STEP_S",
-    "JACOBIAN_STEP",
     "gravity_forces",
     "inverse_dynamics",
     "joint_mass_matrix",
     "task_mass_matrix",
 ]
-
-CURVE_STEP_S = 1e-3
-"""Step of the five-point stencils along the motion, s (shortened at high speed)."""
-
-JACOBIAN_STEP = 1e-6
-"""Central-difference step of the body Jacobians, m and rad."""
-
-_G_F = np.array([0.0, 0.0, -GRAVITY_M_S2])
-_STENCIL = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
-_D1 = np.array([1.0, -8.0, 0.0, 8.0, -1.0]) / 12.0
-_D2 = np.array([-1.0, 16.0, -30.0, 16.0, -1.0]) / 12.0
 
 
 def _samples(values: object, what: str, n: int | None = None) -> tuple[np.ndarray, bool]:
@@ -100,80 +81,26 @@ def _checked_poses(robot: Robot, pose: object, what: str) -> tuple[np.ndarray, b
     return poses, single, J
 
 
-def _vee(A: np.ndarray) -> np.ndarray:
-    """The vector of the skew part of ``A`` ``(..., 3, 3)``."""
-    return 0.5 * np.stack(
-        [A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]],
-        axis=-1,
-    )
+def _chain(
+    robot: Robot, poses: np.ndarray, rates, accelerations, *, footplate: bool, g: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``f`` and ``Q`` ``(n, 4)`` of :func:`chain_forces` at checked poses ``(n, 4)``.
 
-
-def _com_and_rotation(robot: Robot, poses: np.ndarray, coms: np.ndarray, footplate: bool):
-    T = body_transforms(robot, poses, footplate=footplate)
-    R = T[..., :3, :3]
-    p = np.einsum("...ij,...j->...i", R, coms) + T[..., :3, 3]
-    return p, R
-
-
-def _body_kinematics(
-    robot: Robot, poses: np.ndarray, coms: np.ndarray, footplate: bool,
-    pose_dot: np.ndarray | None = None, pose_ddot: np.ndarray | None = None,
-):  # fmt: skip
-    """``J_b``, ``J_wb`` ``(n, nb, 3, 4)`` and ``R_f_b`` ``(n, nb, 3, 3)`` at the poses; with
-    ``pose_dot`` and ``pose_ddot`` also ``a_b``, ``w_b``, ``alpha_b`` ``(n, nb, 3)`` in ``{f}``.
-
-    Every neighbour pose (8 for the Jacobians, 4 more along the motion) goes
-    through the body transforms in one batch.
+    ``rates`` and ``accelerations``: ``(n, 4)`` arrays or 4-sequences of floats (or ``None``).
     """
+    chain = ChainConstants.of(robot, footplate=footplate)
+    columns = (lambda a: a) if not isinstance(rates, np.ndarray) else (lambda a: tuple(a.T))
+    f, Q, _, _ = chain_forces(
+        chain, *poses.T,
+        None if rates is None else columns(rates),
+        None if accelerations is None else columns(accelerations),
+        joint_rates=False, g=g, functions=NUMPY_FUNCTIONS,
+    )  # fmt: skip
     n = poses.shape[0]
-    steps = JACOBIAN_STEP * np.eye(4)
-    stacks = [poses[None] + steps[:, None], poses[None] - steps[:, None], poses[None]]
-    moving = pose_dot is not None and pose_ddot is not None
-    if moving:
-        speed = np.maximum(
-            np.max(np.abs(pose_dot), axis=1), np.sqrt(np.max(np.abs(pose_ddot), axis=1))
-        )
-        h = CURVE_STEP_S / np.maximum(1.0, speed)  # (n,)
-        s = _STENCIL[[0, 1, 3, 4], None] * h[None]  # (4, n): the stencil without its centre
-        stacks.append(
-            poses[None] + s[..., None] * pose_dot[None] + 0.5 * (s**2)[..., None] * pose_ddot[None]
-        )
-    around = np.concatenate(stacks)
-    p, R = _com_and_rotation(robot, around.reshape(-1, 4), coms, footplate)
-    p = p.reshape(around.shape[0], n, *p.shape[1:])
-    R = R.reshape(around.shape[0], n, *R.shape[1:])
-    R0 = R[8]
-    Rt = np.swapaxes(R0, -1, -2)
-    dp = (p[:4] - p[4:8]) / (2.0 * JACOBIAN_STEP)  # (4, n, nb, 3)
-    dR = (R[:4] - R[4:8]) / (2.0 * JACOBIAN_STEP)
-    J_b = np.moveaxis(dp, 0, -1)
-    J_wb = np.moveaxis(_vee(dR @ Rt[None]), 0, -1)
-    if not moving:
-        return J_b, J_wb, R0
-    order = [9, 10, 8, 11, 12]  # -2h, -h, 0, h, 2h
-    p5, R5 = p[order], R[order]
-    h1 = h[:, None, None]
-    a = np.einsum("k,k...->...", _D2, p5) / h1**2
-    R_dot = np.einsum("k,k...->...", _D1, R5) / h1[..., None]
-    R_ddot = np.einsum("k,k...->...", _D2, R5) / h1[..., None] ** 2
-    return J_b, J_wb, R0, a, _vee(R_dot @ Rt), _vee(R_ddot @ Rt)
-
-
-def _generalised(J_b: np.ndarray, force: np.ndarray) -> np.ndarray:
-    """``sum_b J_b^T force_b`` ``(n, 4)`` from ``(n, nb, 3, 4)`` and ``(n, nb, 3)``."""
-    return np.einsum("nbik,nbi->nk", J_b, force)
-
-
-def _solve_transpose(J: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    return np.linalg.solve(np.swapaxes(J, -1, -2), Q[..., None])[..., 0]
-
-
-def _mass_data(robot: Robot, footplate: bool):
-    bodies = rigid_bodies(robot, footplate=footplate)
-    masses = np.array([b.mass_kg for b in bodies])
-    coms = np.stack([b.com_b_m for b in bodies])
-    inertias = np.stack([b.inertia_b_kg_m2 for b in bodies])
-    return masses, coms, inertias
+    return (
+        np.stack([np.broadcast_to(v, (n,)) for v in f], axis=-1),
+        np.stack([np.broadcast_to(v, (n,)) for v in Q], axis=-1),
+    )
 
 
 def gravity_forces(robot: Robot, pose: object, *, footplate: bool = False) -> np.ndarray:
@@ -189,11 +116,8 @@ def gravity_forces(robot: Robot, pose: object, *, footplate: bool = False) -> np
     Raises:
         ValueError: ``pose`` of the wrong shape, not finite, unreachable or singular.
     """
-    poses, single, J = _checked_poses(robot, pose, "gravity_forces")
-    masses, coms, _ = _mass_data(robot, footplate)
-    J_b, _, _ = _body_kinematics(robot, poses, coms, footplate)
-    Q = _generalised(J_b, -masses[None, :, None] * _G_F)
-    forces = _solve_transpose(J, Q)
+    poses, single, _ = _checked_poses(robot, pose, "gravity_forces")
+    forces, _ = _chain(robot, poses, None, None, footplate=footplate, g=GRAVITY_M_S2)
     return forces[0] if single else forces
 
 
@@ -212,37 +136,32 @@ def inverse_dynamics(
         ValueError: an argument of the wrong shape or not finite (its name in the
             message), or a pose unreachable or singular.
     """
-    poses, single, J = _checked_poses(robot, pose, "inverse_dynamics")
+    poses, single, _ = _checked_poses(robot, pose, "inverse_dynamics")
     n = poses.shape[0]
     velocities, _ = _samples(pose_dot, "inverse_dynamics: pose_dot", n)
     accelerations, _ = _samples(pose_ddot, "inverse_dynamics: pose_ddot", n)
-    masses, coms, inertias = _mass_data(robot, footplate)
-    J_b, J_wb, R, a, w, alpha = _body_kinematics(
-        robot, poses, coms, footplate, velocities, accelerations
-    )
-    I_f = R @ inertias[None] @ np.swapaxes(R, -1, -2)  # (n, nb, 3, 3)
-    linear = masses[None, :, None] * (a - _G_F)
-    Iw = np.einsum("nbij,nbj->nbi", I_f, w)
-    angular = np.einsum("nbij,nbj->nbi", I_f, alpha) + np.cross(w, Iw)
-    Q = _generalised(J_b, linear) + _generalised(J_wb, angular)
-    forces = _solve_transpose(J, Q)
+    forces, _ = _chain(robot, poses, velocities, accelerations, footplate=footplate, g=GRAVITY_M_S2)
     return forces[0] if single else forces
 
 
 def task_mass_matrix(robot: Robot, pose: object, *, footplate: bool = False) -> np.ndarray:
     """``M_x`` ``(4, 4)`` or ``(n, 4, 4)``: kinetic energy ``1/2 pose_dot^T M_x pose_dot``.
 
-    ``M_x = sum_b m_b J_b^T J_b + J_wb^T I_b J_wb`` (kg, kg m, kg m^2 by block).
+    ``M_x = sum_b m_b J_b^T J_b + J_wb^T I_b J_wb`` (kg, kg m, kg m^2 by block): its
+    column ``k`` is the generalised force ``Q`` of the unit acceleration ``e_k`` at rest
+    without gravity (symmetrised: the columns agree to rounding).
 
     Raises:
         ValueError: ``pose`` of the wrong shape, not finite, unreachable or singular.
     """
     poses, single, _ = _checked_poses(robot, pose, "task_mass_matrix")
-    masses, coms, inertias = _mass_data(robot, footplate)
-    J_b, J_wb, R = _body_kinematics(robot, poses, coms, footplate)
-    I_f = R @ inertias[None] @ np.swapaxes(R, -1, -2)
-    M = np.einsum("b,nbik,nbil->nkl", masses, J_b, J_b) + np.einsum(
-        "nbik,nbij,nbjl->nkl", J_wb, I_f, J_wb
+    zero = (0.0, 0.0, 0.0, 0.0)
+    M = np.stack(
+        [
+            _chain(robot, poses, zero, unit, footplate=footplate, g=0.0)[1]
+            for unit in np.eye(4).tolist()
+        ],
+        axis=-1,
     )
     M = 0.5 * (M + np.swapaxes(M, -1, -2))
     return M[0] if single else M
