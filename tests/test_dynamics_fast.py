@@ -277,3 +277,5 @@ def test_non_finite_rates_raise_instead_of_returning_nan(robot):
         model.inverse(home, [math.nan, 0.0, 0.0, 0.0], [0.0] * 4)
     with pytest.raises(ValueError, match="not finite"):
         model.joint_forces(home, [0.0] * 4, [0.0, math.inf, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"DynamicsModel\.gravity: pose is not valid"):
+        model.gravity([math.nan, *home[1:]])

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rehabpm.dynamics.bodies import GRAVITY_M_S2, RigidBody, rigid_bodies
-from rehabpm.kinematics import inverse_one
+from rehabpm.kinematics import UnreachableError, inverse_one
 from rehabpm.robot import Robot
 
 __all__ = ["FLOAT_FUNCTIONS", "NUMPY_FUNCTIONS", "ChainConstants", "DynamicsModel", "chain_forces"]
@@ -143,6 +143,12 @@ def _wrench(body, wx, wy, wz, ex, ey, ez, ax, ay, az):
     return fx, fy, fz, mx, my, mz
 
 
+def _static_wrench(body, wx, wy, wz, ex, ey, ez, ax, ay, az):
+    """:func:`_wrench` at ``w = e = 0`` (the arguments ignored): ``F = m a``, ``M = h x a``."""
+    m, hx, hy, hz = body[:4]
+    return m * ax, m * ay, m * az, hy * az - hz * ay, hz * ax - hx * az, hx * ay - hy * ax
+
+
 def chain_forces(
     chain: ChainConstants, x, z, pitch, yaw, rates, accelerations, *,
     joint_rates: bool, g: float, functions=FLOAT_FUNCTIONS,
@@ -222,7 +228,9 @@ def chain_forces(
         return vx, t - k4 * vx, vp, vy
 
     # Pose rates and accelerations.
-    if rates is None:
+    moving = rates is not None
+    wrench = _wrench if moving else _static_wrench  # at rest w = alpha = 0: half the work
+    if not moving:
         xd = zd = pd = yd = xdd = zdd = pdd = ydd = 0.0
     elif joint_rates:
         xd, zd, pd, yd = solve_j(*rates)
@@ -257,7 +265,7 @@ def chain_forces(
     amx = ct * cp * xdd - st * cp * gz
     amy = -ct * sp * xdd + st * sp * gz
     amz = st * xdd + ct * gz
-    fx, fy, fz, mx, my, mz = _wrench(chain.platform, wmx, wmy, wmz, emx, emy, emz, amx, amy, amz)
+    fx, fy, fz, mx, my, mz = wrench(chain.platform, wmx, wmy, wmz, emx, emy, emz, amx, amy, amz)
     # Power F_f . (xd, 0, zd) + M . w: Q = (F_f.x, F_f.z, M . Rz^T Y_f, M_z).
     Qx = ct * cp * fx - ct * sp * fy + st * fz
     Qz = -st * cp * fx + st * sp * fy + ct * fz
@@ -270,39 +278,42 @@ def chain_forces(
     for (_, _, body, rod), (rx, ry, rz, lx, ly, lz, q, dyx, dyy, dyz, _) in zip(
         chain.ups, legs, strict=True
     ):
-        # L' = p' + w x r, L'' = p'' + e x r + w x (w x r)
-        sx, sy, sz = wfy * rz - wfz * ry, wfz * rx - wfx * rz, wfx * ry - wfy * rx
-        vx, vy, vz = xd + sx, sy, zd + sz
-        ddx = xdd + efy * rz - efz * ry + wfy * sz - wfz * sy
-        ddy = efz * rx - efx * rz + wfz * sx - wfx * sz
-        ddz = zdd + efx * ry - efy * rx + wfx * sy - wfy * sx
         rho2 = lx * lx + lz * lz
         rho = sqrt(rho2)
         q2 = q * q
         c1, s1, s2, c2 = lx / rho, lz / rho, rho / q, -ly / q
-        # Universal joint rates: q1 = atan2(lz, lx), q2 = atan2(rho, -ly).
-        d1 = (lx * vz - lz * vx) / rho2
-        rho_d = (lx * vx + lz * vz) / rho
-        d2 = (ly * -rho_d + rho * vy) / q2
-        dd1 = (lx * ddz - lz * ddx) / rho2 - 2.0 * d1 * rho_d / rho
-        rho_dd = (vx * vx + vz * vz + lx * ddx + lz * ddz - rho_d * rho_d) / rho
-        l_ld = lx * vx + ly * vy + lz * vz
-        dd2 = (-ly * rho_dd + rho * ddy) / q2 - 2.0 * d2 * l_ld / q2
-        # In {2} axes (x2, y2, z2) = ((c2 c1, s2, c2 s1), (-s1, 0, c1), (s1... see docs)):
-        # z0 = -Y_f -> (-s2, 0, c2), z1 = y2 -> (0, 1, 0), z0 x z1 = -x1 -> -(c2, 0, s2).
-        w2x, w2y, w2z = -d1 * s2, d2, d1 * c2
-        e2x = -dd1 * s2 - d1 * d2 * c2
-        e2y = dd2
-        e2z = dd1 * c2 - d1 * d2 * s2
+        if moving:
+            # L' = p' + w x r, L'' = p'' + e x r + w x (w x r)
+            sx, sy, sz = wfy * rz - wfz * ry, wfz * rx - wfx * rz, wfx * ry - wfy * rx
+            vx, vy, vz = xd + sx, sy, zd + sz
+            ddx = xdd + efy * rz - efz * ry + wfy * sz - wfz * sy
+            ddy = efz * rx - efx * rz + wfz * sx - wfx * sz
+            ddz = zdd + efx * ry - efy * rx + wfx * sy - wfy * sx
+            # Universal joint rates: q1 = atan2(lz, lx), q2 = atan2(rho, -ly).
+            d1 = (lx * vz - lz * vx) / rho2
+            rho_d = (lx * vx + lz * vz) / rho
+            d2 = (ly * -rho_d + rho * vy) / q2
+            dd1 = (lx * ddz - lz * ddx) / rho2 - 2.0 * d1 * rho_d / rho
+            rho_dd = (vx * vx + vz * vz + lx * ddx + lz * ddz - rho_d * rho_d) / rho
+            l_ld = lx * vx + ly * vy + lz * vz
+            dd2 = (-ly * rho_dd + rho * ddy) / q2 - 2.0 * d2 * l_ld / q2
+            # In {2} axes: z0 = -Y_f -> (-s2, 0, c2), z1 = y2 -> (0, 1, 0),
+            # z0 x z1 = -x1 -> -(c2, 0, s2).
+            w2x, w2y, w2z = -d1 * s2, d2, d1 * c2
+            e2x = -dd1 * s2 - d1 * d2 * c2
+            e2y = dd2
+            e2z = dd1 * c2 - d1 * d2 * s2
+        else:
+            ddx = ddy = ddz = w2x = w2y = w2z = e2x = e2y = e2z = 0.0
         # R_f_2 columns.
         x2x, x2y, x2z = c2 * c1, s2, c2 * s1
         y2x, y2z = -s1, c1
         z2x, z2y, z2z = s2 * c1, -c2, s2 * s1
         # The lower body's origin is fixed: a_O - g = (0, 0, g) in {f}.
-        b1 = _wrench(body, w2x, w2y, w2z, e2x, e2y, e2z, x2z * g, y2z * g, z2z * g)
+        b1 = wrench(body, w2x, w2y, w2z, e2x, e2y, e2z, x2z * g, y2z * g, z2z * g)
         # The rod's origin B_i moves with L''.
         gz = ddz + g
-        b2 = _wrench(
+        b2 = wrench(
             rod, w2x, w2y, w2z, e2x, e2y, e2z,
             x2x * ddx + x2y * ddy + x2z * gz,
             y2x * ddx + y2z * gz,
@@ -330,10 +341,10 @@ def chain_forces(
     dd41 = (dx * zdd - z * xdd) / q42s - 2.0 * d41 * (z * zd + dx * xd) / q42s
     cq, sq = z / q4, -dx / q4
     # {1}: x1 = (cq, 0, sq), y1 = Y_f, z1 = (-sq, 0, cq); z0 -> (0, -1, 0); fixed origin.
-    b1 = _wrench(chain.rpu_body, 0.0, -d41, 0.0, 0.0, -dd41, 0.0, sq * g, 0.0, cq * g)
+    b1 = wrench(chain.rpu_body, 0.0, -d41, 0.0, 0.0, -dd41, 0.0, sq * g, 0.0, cq * g)
     # {2}: x2 = -x1, y2 = z1, z2 = y1; z0 -> (0, 0, -1); origin O_m, a_O = (xdd, 0, zdd).
     gz = zdd + g
-    b2 = _wrench(
+    b2 = wrench(
         chain.rpu_rod, 0.0, 0.0, -d41, 0.0, 0.0, -dd41,
         -cq * xdd - sq * gz, -sq * xdd + cq * gz, 0.0,
     )  # fmt: skip
@@ -411,8 +422,10 @@ class DynamicsModel:
             rates, accelerations = tuple(map(float, rates)), tuple(map(float, accelerations))
         try:
             inverse_one(self._geometry, x, z, pitch, yaw)
-        except ValueError as exc:
+        except UnreachableError as exc:
             raise ValueError(f"DynamicsModel.{what}: pose is unreachable: {exc}") from None
+        except ValueError as exc:  # not finite: inputs are trusted, but never NaN out
+            raise ValueError(f"DynamicsModel.{what}: pose is not valid: {exc}") from None
         try:
             f, _, det, scale = chain_forces(
                 self.chain, x, z, pitch, yaw, rates, accelerations,
