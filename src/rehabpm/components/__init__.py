@@ -21,6 +21,12 @@ if TYPE_CHECKING:  # what type checkers see; at run time, __getattr__ below
     from rehabpm.components.force_sensing import ForceSensing
     from rehabpm.components.inverse_kinematics import InverseKinematics
     from rehabpm.components.knee_load import KneeLoad
+    from rehabpm.components.model_based import (
+        ComputedTorque,
+        IterativeLearning,
+        LinearAlgebraController,
+        PDGravity,
+    )
     from rehabpm.components.operator import OperatorLink
     from rehabpm.components.patient_safety import PatientSafety
     from rehabpm.components.pid import PassivityPID
@@ -40,15 +46,19 @@ _HOMES = {
     "ActuatorCard": "rehabpm.components.actuators",
     "Admittance": "rehabpm.components.admittance",
     "CartesianReference": "rehabpm.components.reference",
+    "ComputedTorque": "rehabpm.components.model_based",
     "EncoderCard": "rehabpm.components.encoders",
     "ExerciseReference": "rehabpm.components.exercise_reference",
     "ExternalReference": "rehabpm.components.reference",
     "ForceSensing": "rehabpm.components.force_sensing",
     "InteractionMode": "rehabpm.components.admittance",
     "InverseKinematics": "rehabpm.components.inverse_kinematics",
+    "IterativeLearning": "rehabpm.components.model_based",
     "KneeLoad": "rehabpm.components.knee_load",
+    "LinearAlgebraController": "rehabpm.components.model_based",
     "OperatorLink": "rehabpm.components.operator",
     "PassivityPID": "rehabpm.components.pid",
+    "PDGravity": "rehabpm.components.model_based",
     "PatientSafety": "rehabpm.components.patient_safety",
     "PoseEstimation": "rehabpm.components.pose_estimation",
     "Recorder": "rehabpm.components.recorder",
@@ -73,6 +83,10 @@ _REGISTERED = (
     "PoseEstimation",
     "KneeLoad",
     "OperatorLink",
+    "PDGravity",
+    "ComputedTorque",
+    "LinearAlgebraController",
+    "IterativeLearning",
 )
 
 __all__ = [
@@ -80,14 +94,18 @@ __all__ = [
     "ActuatorCard",
     "Admittance",
     "CartesianReference",
+    "ComputedTorque",
     "EncoderCard",
     "ExerciseReference",
     "ExternalReference",
     "ForceSensing",
     "InteractionMode",
     "InverseKinematics",
+    "IterativeLearning",
     "KneeLoad",
+    "LinearAlgebraController",
     "OperatorLink",
+    "PDGravity",
     "PassivityPID",
     "PatientSafety",
     "PoseEstimation",
