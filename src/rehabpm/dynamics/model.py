@@ -27,11 +27,13 @@ poses ``T_f_b(pose)`` (:func:`rehabpm.dynamics.body_transforms`) to about
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from rehabpm.dynamics.bodies import GRAVITY_M_S2
 from rehabpm.dynamics.fast import NUMPY_FUNCTIONS, ChainConstants, chain_forces
-from rehabpm.kinematics import Status, inverse_full, jacobian
+from rehabpm.kinematics import Status, inverse, jacobian
 from rehabpm.robot import Robot
 
 __all__ = [
@@ -66,7 +68,7 @@ def _samples(values: object, what: str, n: int | None = None) -> tuple[np.ndarra
 def _checked_poses(robot: Robot, pose: object, what: str) -> tuple[np.ndarray, bool, np.ndarray]:
     """Poses ``(n, 4)``, ``single``, and ``J`` ``(n, 4, 4)``; reachable and not singular."""
     poses, single = _samples(pose, f"{what}: pose")
-    status = inverse_full(robot.geometry, poses).status
+    status = inverse(robot.geometry, poses).status  # the batch path: poses is (n, 4)
     if np.any(status != Status.OK):
         first = int(np.argmax(status != Status.OK))
         raise ValueError(
@@ -81,6 +83,20 @@ def _checked_poses(robot: Robot, pose: object, what: str) -> tuple[np.ndarray, b
     return poses, single, J
 
 
+_CONSTANTS: weakref.WeakKeyDictionary[Robot, dict[bool, ChainConstants]] = (
+    weakref.WeakKeyDictionary()
+)
+"""A cache, not state: a :class:`Robot` is immutable (frozen, compared by identity) and the
+constants are a function of it; building them costs about 0.6 ms, more than a small batch."""
+
+
+def _chain_constants(robot: Robot, footplate: bool) -> ChainConstants:
+    per_robot = _CONSTANTS.setdefault(robot, {})
+    if footplate not in per_robot:
+        per_robot[footplate] = ChainConstants.of(robot, footplate=footplate)
+    return per_robot[footplate]
+
+
 def _chain(
     robot: Robot, poses: np.ndarray, rates, accelerations, *, footplate: bool, g: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +104,7 @@ def _chain(
 
     ``rates`` and ``accelerations``: ``(n, 4)`` arrays or 4-sequences of floats (or ``None``).
     """
-    chain = ChainConstants.of(robot, footplate=footplate)
+    chain = _chain_constants(robot, footplate)
     columns = (lambda a: a) if not isinstance(rates, np.ndarray) else (lambda a: tuple(a.T))
     f, Q, _, _ = chain_forces(
         chain, *poses.T,
