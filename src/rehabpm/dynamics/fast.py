@@ -417,6 +417,8 @@ class DynamicsModel:
         return [[0.5 * (columns[j][i] + columns[i][j]) for j in range(4)] for i in range(4)]
 
     def _forces(self, what, pose, rates, accelerations, joint_rates, g) -> list[float]:
+        """:func:`chain_forces` on floats with the checks that keep NaN out; ``what`` names
+        the method in the messages."""
         x, z, pitch, yaw = pose = tuple(map(float, pose))  # numpy scalars are slow
         if rates is not None:
             rates, accelerations = tuple(map(float, rates)), tuple(map(float, accelerations))
