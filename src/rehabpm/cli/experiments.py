@@ -178,14 +178,24 @@ def faults(
     case: Annotated[
         list[str] | None, typer.Option("--case", help="Run only this case (repeatable).")
     ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            metavar="tcp://HOST:PORT",
+            help="Run the simulated-clock cases on this Dask cluster (default: a local one).",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """The fault-injection campaign on the twin: DIR/faults.json and a table."""
-    from rehabpm.experiments.faults import run_campaign  # MuJoCo: only for the campaign
+    from rehabpm.experiments.faults import run_campaign  # MuJoCo and Dask: only for the campaign
 
     with errors_to_exit():
         results = run_campaign(
-            out, only_fast=fast, ids=case, progress=lambda name: stderr.print(f"case {name} ...")
-        )
+            out, only_fast=fast, ids=case, scheduler=scheduler,
+            progress=lambda name: stderr.print(f"case {name} ..."),
+        )  # fmt: skip
     campaign = table(
         "fault-injection campaign",
         "case",

@@ -1,29 +1,33 @@
-"""The campaign: every case of :data:`~.table.CASES`, on both cores where it may.
+"""The campaign: every case of :data:`~.table.CASES`, on every core where it may.
 
 The cases judged on the simulated clock (lockstep runs, refusals, a
 recording process killed once it has written three segments) are
-independent and deterministic: they run in worker processes
-(``concurrent.futures``), as many as the machine has cores (at most
-``workers``). The cases judged on the wall clock (``Case.wall_clock``: the
+independent and deterministic: each is a Dask task (``distributed``), on a
+``LocalCluster`` of as many single-threaded worker processes as the machine
+has cores (at most ``workers``), or on a running cluster (``scheduler``,
+docs/cluster.md; its workers need this checkout and ``out`` at the same
+paths). The cases judged on the wall clock (``Case.wall_clock``: the
 real-time executor's overruns, a writer meeting a full disk on a real-time
 run) run afterwards in this process, alone, so that no other case takes
-their CPU. ``faults.json`` lists the cases in the table's
-order whichever finished first.
+their CPU. ``faults.json`` lists the cases in the table's order whichever
+finished first.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
-import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from distributed import Client, LocalCluster
 
 from rehabpm.experiments.faults.harness import Case, run_case
 
-__all__ = ["run_campaign"]
+__all__ = ["CONNECT_TIMEOUT_S", "run_campaign"]
+
+CONNECT_TIMEOUT_S = 10.0
+"""How long to try to reach a given scheduler, s."""
 
 
 def _run_table_case(case_id: str, folder: str) -> dict:
@@ -34,6 +38,54 @@ def _run_table_case(case_id: str, folder: str) -> dict:
     return run_case(case, Path(folder))
 
 
+def _run_on_dask(
+    pooled: Sequence[Case],
+    out: Path,
+    *,
+    workers: int,
+    scheduler: str | None,
+    progress: Callable[[str], None] | None,
+) -> dict[str, dict]:
+    """The ``pooled`` cases as Dask tasks (sent by name), their entries by id."""
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, ValueError) as exc:  # TimeoutError is an OSError; a bad address
+            raise OSError(
+                f"cannot reach the Dask scheduler at {scheduler} within "
+                f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})"
+            ) from None
+        cluster = None
+    else:
+        # Single-threaded processes: a case is single-threaded Python and MuJoCo.
+        # No dashboard: no fixed port to clash with another cluster's.
+        cluster = LocalCluster(
+            n_workers=min(workers, len(pooled)),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            host="127.0.0.1",
+        )
+        client = Client(cluster, set_as_default=False)
+    results = {}
+    try:
+        # A remote worker's working folder is not ours: it gets the absolute path.
+        folders = {c.id: out / c.id if cluster else (out / c.id).resolve() for c in pooled}
+        futures = {
+            c.id: client.submit(_run_table_case, c.id, str(folders[c.id]), pure=False, retries=1)
+            for c in pooled
+        }
+        for case_id, future in futures.items():
+            if progress is not None:
+                progress(case_id)
+            results[case_id] = future.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return results
+
+
 def run_campaign(
     out: str | Path,
     *,
@@ -42,11 +94,15 @@ def run_campaign(
     progress: Callable[[str], None] | None = None,
     cases: Sequence[Case] | None = None,
     workers: int | None = None,
+    scheduler: str | None = None,
 ) -> list[dict]:
     """Run the cases (default: :data:`CASES`) and write ``out/faults.json``; returns the entries.
 
-    ``workers``: processes for the table's simulated-clock cases (default: as many as
-    the CPUs this process may use); 1 runs every case here, one after the other.
+    ``workers``: the local cluster's processes for the table's simulated-clock cases
+    (default: as many as the CPUs this process may use); 1 runs every case here, one
+    after the other. ``scheduler``: a running Dask cluster's address
+    (``tcp://HOST:PORT``) for those cases instead (``workers`` is then ignored);
+    ``OSError`` if it does not answer within :data:`CONNECT_TIMEOUT_S`.
     Cases given as ``cases`` always run here, one after the other.
     """
     table = cases is None
@@ -61,20 +117,11 @@ def run_campaign(
         workers = len(os.sched_getaffinity(0))
     if workers < 1:
         raise ValueError(f"run_campaign: workers must be >= 1, got {workers}")
-    pooled = [c for c in chosen if table and workers > 1 and not c.wall_clock]
+    remote = table and scheduler is not None
+    pooled = [c for c in chosen if table and (remote or workers > 1) and not c.wall_clock]
     results: dict[str, dict] = {}
-    if len(pooled) > 1:
-        # A fork copies only the calling thread: with other threads (a test session's),
-        # a lock one of them held would stay locked in the worker, so spawn then.
-        # Alone, fork: the workers start with everything imported (spawn: ~1 s each).
-        alone = threading.active_count() == 1
-        context = multiprocessing.get_context("fork" if alone else "spawn")
-        with ProcessPoolExecutor(min(workers, len(pooled)), mp_context=context) as pool:
-            futures = {c.id: pool.submit(_run_table_case, c.id, str(out / c.id)) for c in pooled}
-            for case_id, future in futures.items():
-                if progress is not None:
-                    progress(case_id)
-                results[case_id] = future.result()
+    if len(pooled) > 1 or (remote and pooled):
+        results = _run_on_dask(pooled, out, workers=workers, scheduler=scheduler, progress=progress)
     for case in chosen:
         if case.id in results:
             continue
