@@ -43,6 +43,7 @@ WALL_CLOCK_MODULES = frozenset({
     "test_console_runs",
     "test_console_security",
     "test_distributed",
+    "test_faults_dask",
     "test_handoff",
     "test_mcap",
     "test_netft",
@@ -56,6 +57,7 @@ WALL_CLOCK_MODULES = frozenset({
     "test_run",
     "test_sessions_run",
     "test_shm",
+    "test_study_engine",
 })  # fmt: skip
 """Test modules that measure or depend on the wall clock: real-time loops, processes and
 threads that must keep up, sockets, a browser, latency limits. ``make test`` runs them

@@ -12,6 +12,9 @@ The facade: what a user's script needs, importable from ``rehabpm``::
                                 robot="upv_lab_config1", out_dir="runs/knee")
     print(done.metrics["range_of_motion_deg"]["knee_flexion"])
 
+    # The controller study, each run a Dask task (docs/study.md, docs/cluster.md).
+    study = rehabpm.run_study("runs/study", controllers=("pid", "labc"), runs=12)
+
 Names are loaded when first used (PEP 562), so ``import rehabpm.kinematics``
 does not load MuJoCo, and a sidecar process does not load the twin.
 """
@@ -34,6 +37,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see; at run time, __getattr__ b
     from rehabpm.robot import Robot
     from rehabpm.rt import ExecutorKind, FaultKind, RunStatus
     from rehabpm.run import Attachment, Run, RunHooks, load_deployment, run_deployment
+    from rehabpm.study.engine import run_study
     from rehabpm.summary import RunSummary
     from rehabpm.twin import Twin
 
@@ -60,6 +64,7 @@ _HOMES = {
     "RunHooks": "rehabpm.run",
     "Attachment": "rehabpm.run",
     "RunSummary": "rehabpm.summary",
+    "run_study": "rehabpm.study.engine",
     "RunStatus": "rehabpm.rt",
     "ExecutorKind": "rehabpm.rt",
     "FaultKind": "rehabpm.rt",
@@ -98,6 +103,7 @@ __all__ = [
     "prepare_exercise",
     "run_deployment",
     "run_exercise",
+    "run_study",
 ]
 
 

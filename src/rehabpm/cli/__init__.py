@@ -11,16 +11,18 @@ Positional numbers may be negative (``rehabpm ik 0 0.635 -0.1 0``; see
 Expected failures (an unreachable pose, a broken robot or deployment file, a
 value that is not a number or not finite, a file that cannot be written)
 print one line ``error: ...`` on stderr and exit with code 2; ``fk`` exits
-with 1 when Newton-Raphson does not converge, ``run``, ``node`` and
-``faults`` when the run (a group, a case) ended in a fault.
+with 1 when Newton-Raphson does not converge, ``run``, ``node``,
+``faults`` and ``study controllers`` when the run (a group, a case, a study's run)
+ended in a fault.
 
 One module per command group, registered here in the order ``--help`` lists them:
 :mod:`.kinematics` (ik, fk, workspace, demo), :mod:`.twin` (twin export, urdf,
 render), :mod:`.run` (run, node, inspect), :mod:`.experiments` (experiment
 paper, report, recover, faults), :mod:`.exercises` (exercise list, run),
-:mod:`.sessions` (patient, program, session), :mod:`.console` (console);
+:mod:`.sessions` (patient, program, session), :mod:`.study` (study controllers),
+:mod:`.console` (console);
 :mod:`.format` holds what they share.
-Importing this package loads neither MuJoCo, matplotlib, mcap nor cyclonedds:
+Importing this package loads neither MuJoCo, matplotlib, mcap, cyclonedds nor Dask:
 the commands that need them import them when they run.
 """
 
@@ -28,7 +30,7 @@ from __future__ import annotations
 
 import typer
 
-from rehabpm.cli import console, exercises, experiments, kinematics, run, sessions, twin
+from rehabpm.cli import console, exercises, experiments, kinematics, run, sessions, study, twin
 
 __all__ = ["app", "main"]
 
@@ -51,6 +53,7 @@ app.add_typer(exercises.exercise_app, name="exercise")
 app.add_typer(sessions.patient_app, name="patient")
 app.add_typer(sessions.program_app, name="program")
 app.add_typer(sessions.session_app, name="session")
+app.add_typer(study.study_app, name="study")
 console.register(app)
 
 
