@@ -30,6 +30,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
+import dask
 from distributed import Client, LocalCluster, as_completed, get_worker
 
 from rehabpm.rt import RunStatus
@@ -100,7 +101,8 @@ def open_client(
 
     The local cluster has ``workers`` processes (default: the CPUs this process
     may use) of one thread each (a run is single-threaded Python and MuJoCo: a
-    second thread would only contend for the GIL), no dashboard, and is closed on
+    second thread would only contend for the GIL), its HTTP server (the dashboard
+    when bokeh is installed) on a free port, and is closed on
     exit. :class:`StudyError` if ``scheduler`` does not answer within
     ``connect_timeout_s``.
     """
@@ -119,11 +121,15 @@ def open_client(
     if count < 1:
         raise StudyError(f"--workers must be >= 1, got {count}")
     with (
+        # The workers' statistical profiler samples the running thread every 10 ms:
+        # ~7 % of a run's time, for a dashboard nobody looks at (the config is set
+        # before the nannies copy it to their workers).
+        dask.config.set({"distributed.worker.profile.enabled": False}),
         LocalCluster(
             n_workers=count,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,  # none: no fixed port to clash with another cluster's
+            dashboard_address=":0",  # any free port: never a clash with another cluster
             host="127.0.0.1",
         ) as cluster,
         Client(cluster, set_as_default=False) as client,

@@ -20,6 +20,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import dask
 from distributed import Client, LocalCluster
 
 from rehabpm.experiments.faults.harness import Case, run_case
@@ -58,14 +59,18 @@ def _run_on_dask(
         cluster = None
     else:
         # Single-threaded processes: a case is single-threaded Python and MuJoCo.
-        # No dashboard: no fixed port to clash with another cluster's.
-        cluster = LocalCluster(
-            n_workers=min(workers, len(pooled)),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            host="127.0.0.1",
-        )
+        # Its HTTP server (the dashboard, if bokeh is there) on any free port: 8787, the
+        # default, would clash with another cluster (a parallel test session's).
+        # No statistical profiler in the workers: it samples the running thread every
+        # 10 ms, ~7 % of a case's time (the nannies copy the config to their workers).
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(
+                n_workers=min(workers, len(pooled)),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                host="127.0.0.1",
+            )
         client = Client(cluster, set_as_default=False)
     results = {}
     try:
