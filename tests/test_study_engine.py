@@ -9,6 +9,7 @@ task. Wall clock: processes, sockets, a study that must finish in time.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -22,6 +23,8 @@ from distributed import Client
 from typer.testing import CliRunner
 
 from rehabpm.cli import app
+from rehabpm.study.engine import json_ready, study_statistics
+from rehabpm.study.metrics import METRIC_KEYS
 
 DURATION_S = 3.0
 START_TIMEOUT_S = 60.0
@@ -160,6 +163,9 @@ def test_a_worker_killed_while_it_holds_a_task_loses_no_run(cluster, tmp_path) -
             else:
                 time.sleep(0.02)
         cluster.kill_worker(victim)
+        # A run that ended in the few ms between the look and the kill may have been
+        # the victim's, legitimately kept: then its address may appear (rare).
+        raced = list(out.glob("runs/*/*/run.json"))
         _, stderr = study.communicate(timeout=120)
     finally:
         if study.poll() is None:
@@ -168,16 +174,42 @@ def test_a_worker_killed_while_it_holds_a_task_loses_no_run(cluster, tmp_path) -
     assert study.returncode == 0, stderr[-3000:]
     entries = json.loads((out / "study.json").read_text())["runs"]
     assert len(entries) == 4 and all(e["status"] == "completed" for e in entries)
-    # Every task the dead worker held ran again elsewhere: no result names it.
-    assert victim not in {e["worker"] for e in entries}
     survivors = cluster.workers()
-    assert victim not in survivors and {e["worker"] for e in entries} <= survivors
-    # The keys are study-<token>-<controller>-<run>: the runs it held are there, done by others.
-    by_run = {(e["controller"], f"{e['run']:02d}"): e for e in entries}
-    held_runs = [tuple(str(key).rsplit("-", 2)[1:]) for key in held]
-    assert held_runs and all(by_run[r]["worker"] in survivors for r in held_runs)
+    assert victim not in survivors and len(survivors) == 1
+    if not raced:
+        # Every task the dead worker held ran again on the other: no result names it.
+        assert {e["worker"] for e in entries} == survivors
+        # Keys are study-<token>-<controller>-<run>: the runs it held, done by the other.
+        by_run = {(e["controller"], f"{e['run']:02d}"): e for e in entries}
+        held_runs = [tuple(str(key).rsplit("-", 2)[1:]) for key in held]
+        assert held_runs and all(by_run[r]["worker"] in survivors for r in held_runs)
+    else:
+        assert {e["worker"] for e in entries} <= survivors | {victim}
     for e in entries:
         assert (out / e["recording"] / "metadata.yaml").is_file()
+
+
+def _entry(controller: str, run: int, rmse_m: float, status: str = "completed") -> dict:
+    metrics = {key: [rmse_m * (1 + j) for j in range(4)] for key in METRIC_KEYS}
+    return {"controller": controller, "run": run, "status": status, "metrics": metrics}
+
+
+def test_a_run_that_did_not_complete_removes_its_pair_from_every_controllers_tests() -> None:
+    runs = [_entry("pid", k, 2e-3 + 1e-4 * k) for k in range(6)]
+    runs += [_entry("labc", k, 1e-3 + 2e-4 * k) for k in range(6)]
+    runs[3] = _entry("pid", 3, math.nan, status="fault")
+    stats = study_statistics(runs, ["pid", "labc"], n_runs=6)
+    assert stats["paired_runs"] == [0, 1, 2, 4, 5] and stats["excluded_runs"] == [3]
+    rmse = stats["metrics"]["rmse_m"]
+    assert rmse["n_runs"] == 5
+    q13 = rmse["wilcoxon"][0]
+    # PID worse in all 5 remaining pairs: W+ = 15, exact p = 2 / 32.
+    assert (q13["w_plus"], q13["w_minus"], q13["p_value"]) == (15.0, 0.0, 0.0625)
+    # One complete pair is no test: each metric says so instead of a number.
+    stats = study_statistics(runs[:1] + runs[6:7], ["pid", "labc"], n_runs=1)
+    assert all("error" in result for result in stats["metrics"].values())
+    # NaN never reaches study.json: missing values are null.
+    assert json_ready({"a": [math.nan, 1.0], "b": (math.inf,)}) == {"a": [None, 1.0], "b": [None]}
 
 
 def run_cli(*args: str):

@@ -269,9 +269,10 @@ def run_study(
     Returns:
         The contents of ``study.json``: ``runs`` (one entry per run, in the order
         controller then pair index: ``controller``, ``run``, ``seed``, ``status``,
-        ``worker``, ``recording`` relative to ``out``, ``metrics``; ``error`` when
-        the task failed), ``statistics`` (:func:`study_statistics`), ``settings``,
-        ``lab`` (the lab's published real-robot results).
+        ``worker``, ``recording`` relative to ``out``, ``metrics``,
+        ``safety_events``; ``error`` when the task failed), ``statistics``
+        (:func:`study_statistics`), ``settings``, ``lab`` (the lab's published
+        real-robot results).
 
     Raises:
         StudyError: a bad argument or an unreachable scheduler, before any run.
@@ -345,6 +346,8 @@ def run_study(
             "recording": f"{run_folder(spec.controller, spec.run)}/recording",
             "metrics": result.get("metrics"),
         }
+        if "safety_events" in result:  # what stopped a run that did not complete
+            entry["safety_events"] = result["safety_events"]
         if "error" in result:
             entry["error"] = result["error"]
         entries.append(entry)
