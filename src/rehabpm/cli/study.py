@@ -14,6 +14,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from rehabpm.cli.format import EXIT_NOT_CONVERGED, errors_to_exit, stderr, stdout, table
+from rehabpm.study.runs import CONTROLLERS, ROBOTS, TRAJECTORIES
 
 __all__ = ["controllers", "study_app"]
 
@@ -28,10 +29,15 @@ def controllers(
         Path, typer.Option("--out", metavar="DIR", help="Output folder (shared by every worker).")
     ],
     robot: Annotated[
-        str, typer.Option("--robot", metavar="FILE", help="Robot file or bundled robot's name.")
+        str, typer.Option("--robot", metavar="NAME", help=f"One of {', '.join(ROBOTS)}.")
     ] = "upv_5p_config1",
     names: Annotated[
-        str, typer.Option("--controllers", metavar="A,B,...", help="Controllers, comma-separated.")
+        str,
+        typer.Option(
+            "--controllers",
+            metavar="A,B,...",
+            help=f"Comma-separated, of {', '.join(CONTROLLERS)}.",
+        ),
     ] = "pid,pdg,ctc,labc",
     runs: Annotated[int, typer.Option("--runs", help="Paired runs per controller.")] = 12,
     rate_hz: Annotated[float, typer.Option("--rate-hz", help="Control rate, Hz.")] = 100.0,
@@ -44,7 +50,9 @@ def controllers(
             show_default=False,
         ),
     ] = None,
-    trajectory: Annotated[str, typer.Option("--trajectory", help="Reference.")] = "labc_ellipse",
+    trajectory: Annotated[
+        str, typer.Option("--trajectory", metavar="NAME", help=f"One of {', '.join(TRAJECTORIES)}.")
+    ] = "labc_ellipse",
     seed: Annotated[int, typer.Option("--seed", help="Study seed; run k's is paired.")] = 0,
     scheduler: Annotated[
         str | None,
