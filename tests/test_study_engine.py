@@ -234,7 +234,8 @@ def test_bad_arguments_and_an_unreachable_scheduler_exit_2_with_one_line(tmp_pat
     not_a_folder = tmp_path / "file"
     not_a_folder.write_text("")
     assert_one_line_error(
-        run_cli("study", "controllers", "--out", str(not_a_folder / "x"), "--runs", "1"), "file"
+        run_cli("study", "controllers", "--out", str(not_a_folder / "x"), "--runs", "1"),
+        f"{not_a_folder / 'x'}: Not a directory",
     )
     # Nothing listens on a port just taken and released; the client gives up after 1 s.
     with socket.socket() as probe:
