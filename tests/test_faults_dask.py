@@ -10,8 +10,11 @@ Wall clock: processes.
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
+
+import pytest
 
 from rehabpm.experiments.faults import CASES, run_campaign
 from test_study_engine import HandStartedCluster
@@ -59,3 +62,11 @@ def test_the_pooled_cases_on_a_local_cluster_and_a_given_scheduler_match_one_pro
     for entry in remote:  # the workers wrote each case's folder where the client asked
         if entry["trace"] is not None:
             assert (out / entry["trace"]).is_file()
+
+
+def test_an_unreachable_scheduler_is_an_os_error_naming_it(tmp_path) -> None:
+    with socket.socket() as probe:  # a port just taken and released: nothing listens
+        probe.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{probe.getsockname()[1]}"
+    with pytest.raises(OSError, match=f"cannot reach the Dask scheduler at {address} within 1 s"):
+        run_campaign(tmp_path, ids=IDS, scheduler=address, connect_timeout_s=1.0)

@@ -45,16 +45,17 @@ def _run_on_dask(
     *,
     workers: int,
     scheduler: str | None,
+    connect_timeout_s: float,
     progress: Callable[[str], None] | None,
 ) -> dict[str, dict]:
     """The ``pooled`` cases as Dask tasks (sent by name), their entries by id."""
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+            client = Client(scheduler, timeout=connect_timeout_s, set_as_default=False)
         except (OSError, ValueError) as exc:  # TimeoutError is an OSError; a bad address
             raise OSError(
                 f"cannot reach the Dask scheduler at {scheduler} within "
-                f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__}: {exc})"
+                f"{connect_timeout_s:g} s ({type(exc).__name__}: {exc})"
             ) from None
         cluster = None
     else:
@@ -100,6 +101,7 @@ def run_campaign(
     cases: Sequence[Case] | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> list[dict]:
     """Run the cases (default: :data:`CASES`) and write ``out/faults.json``; returns the entries.
 
@@ -107,7 +109,7 @@ def run_campaign(
     (default: as many as the CPUs this process may use); 1 runs every case here, one
     after the other. ``scheduler``: a running Dask cluster's address
     (``tcp://HOST:PORT``) for those cases instead (``workers`` is then ignored);
-    ``OSError`` if it does not answer within :data:`CONNECT_TIMEOUT_S`.
+    ``OSError`` if it does not answer within ``connect_timeout_s``.
     Cases given as ``cases`` always run here, one after the other.
     """
     table = cases is None
@@ -126,7 +128,10 @@ def run_campaign(
     pooled = [c for c in chosen if table and (remote or workers > 1) and not c.wall_clock]
     results: dict[str, dict] = {}
     if len(pooled) > 1 or (remote and pooled):
-        results = _run_on_dask(pooled, out, workers=workers, scheduler=scheduler, progress=progress)
+        results = _run_on_dask(
+            pooled, out, workers=workers, scheduler=scheduler,
+            connect_timeout_s=connect_timeout_s, progress=progress,
+        )  # fmt: skip
     for case in chosen:
         if case.id in results:
             continue
