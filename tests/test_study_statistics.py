@@ -169,13 +169,25 @@ def test_paired_values_reads_study_json_runs_by_their_pair_index():
         paired_values(runs + runs[:1], "rmse_m")
 
 
+def test_identical_runs_give_p_1_not_an_error():
+    result = wilcoxon_pair([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
+    assert (result["n"], result["p_value"], result["r"], result["ci95"]) == (0, 1.0, 0.0, [0, 0])
+    assert "every paired difference is zero" in result["note"]
+    # In a comparison, such a pair is simply not significant.
+    same = np.tile([[1.0, 2.0, 3.0, 4.0]], (6, 1))
+    other = same + np.arange(1, 7)[:, None] * 0.1
+    out = compare_controllers({"a": same, "b": same.copy(), "c": other})
+    rows = [r for r in out["wilcoxon"] if (r["a"], r["b"]) == ("a", "b")]
+    assert len(rows) == 4
+    assert all(not r["significant"] and r["p_value"] == 1.0 for r in rows)
+    assert all(r["p_value"] < 0.05 for r in out["wilcoxon"] if (r["a"], r["b"]) == ("a", "c"))
+
+
 def test_bad_inputs_are_refused():
     with pytest.raises(ValueError, match="differ in length"):
         friedman([[1, 2, 3], [1, 2], [3, 4, 5]])
     with pytest.raises(ValueError, match="at least 3"):
         friedman([[1, 2, 3], [1, 2, 4]])
-    with pytest.raises(ValueError, match="every paired difference is zero"):
-        wilcoxon_pair([1.0, 2.0], [1.0, 2.0])
     with pytest.raises(ValueError, match="NaN"):
         wilcoxon_pair([1.0, float("nan")], [1.0, 2.0])
     with pytest.raises(ValueError, match="number of runs"):

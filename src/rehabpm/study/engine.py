@@ -185,7 +185,7 @@ def study_statistics(
         key of :data:`METRIC_KEYS`, :func:`compare_controllers` with ``warnings``
         (what scipy warned of on these values, e.g. a degenerate bootstrap), or
         ``{"metric", "error"}`` when the tests cannot be made (fewer than two
-        controllers or complete pairs, every difference zero).
+        controllers or complete pairs).
     """
     by_key = {(str(e["controller"]), int(e["run"])): e for e in runs}
     complete = [

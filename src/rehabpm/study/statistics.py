@@ -126,7 +126,8 @@ def wilcoxon_pair(
         ``statistic`` (scipy's: ``min(W+, W-)``), ``p_value`` (exact, two-sided),
         ``n``, ``z``, ``r``, ``z_from_p``, ``r_from_p``, ``mean_difference``,
         ``ci95`` (``[low, high]``, BCa bootstrap of the mean difference; the
-        degenerate case of identical differences gives ``[d, d]``), ``power``.
+        degenerate case of identical differences gives ``[d, d]``), ``power``. When
+        every difference is zero: ``n = 0``, ``p_value = 1``, ``r = 0`` and a ``note``.
     """
     from scipy.stats import bootstrap, norm, power, wilcoxon
 
@@ -137,7 +138,14 @@ def wilcoxon_pair(
     d = x - y
     w_plus, w_minus, n, sigma = _signed_ranks(d)
     if n == 0:
-        raise ValueError("wilcoxon_pair: every paired difference is zero")
+        # Identical runs (e.g. two controllers holding the same rest pose): no evidence of
+        # a difference, which is p = 1, not an error that would sink the whole comparison.
+        return {
+            "w_plus": 0.0, "w_minus": 0.0, "statistic": 0.0, "p_value": 1.0, "n": 0,
+            "z": 0.0, "r": 0.0, "z_from_p": 0.0, "r_from_p": 0.0, "mean_difference": 0.0,
+            "ci95": [0.0, 0.0], "power": 0.0,
+            "note": "every paired difference is zero: nothing to test (p = 1)",
+        }  # fmt: skip
     result = wilcoxon(d, method="exact")
     p = float(result.pvalue)
     z = (w_plus - n * (n + 1) / 4.0) / sigma if sigma > 0.0 else 0.0
