@@ -131,8 +131,9 @@ def test_the_latex_table_has_one_row_per_controller_with_mean_sd_and_marked_p(st
     mean, sd = pid.mean() * 1e3, pid.std(ddof=1) * 1e3
     cells = body[0].removesuffix(r" \\").split(" & ")
     assert cells[1] == rf"{mean:.2f} $\pm$ {sd:.2f}"
-    assert cells[2] == "4.9e-4$^{*}$"  # exact p = 2/4096 against LABC, below 0.05/12
-    assert body[2].split(" & ")[2] == "--"  # the reference against itself
+    assert cells[2] == "--"  # the baseline (the PID) against itself
+    labc = body[2].removesuffix(r" \\").split(" & ")
+    assert labc[2] == "4.9e-4$^{*}$"  # exact p = 2/4096 against the PID, below 0.05/12
 
 
 def test_the_report_is_the_same_bytes_every_time(study, tmp_path) -> None:

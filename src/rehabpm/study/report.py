@@ -475,10 +475,10 @@ def _latex_p(p: float) -> str:
 
 def latex_table(study: Mapping) -> str:
     """``table.tex``: booktabs table of RMSE per joint and controller in mm (mean ± sd) and
-    the exact Wilcoxon p of each controller against the reference (the last controller,
-    LABC in the lab's order), ``*`` when significant after Bonferroni."""
+    the exact Wilcoxon p of each controller against the baseline (the paper's PID when it
+    is in the study, else the first controller), ``*`` when significant after Bonferroni."""
     controllers = _controllers(study)
-    reference = controllers[-1]
+    reference = "pid" if "pid" in controllers else controllers[0]
     stats = _rmse_stats(study)
     n = len(study["statistics"]["paired_runs"])
     joints = " & ".join(rf"\multicolumn{{2}}{{c}}{{$q_{{{j[1:]}}}$}}" for j in JOINT_NAMES)
