@@ -30,9 +30,9 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
-import dask
-from distributed import Client, LocalCluster, as_completed, get_worker
+from distributed import Client, as_completed, get_worker
 
+from rehabpm.experiments.cluster import SchedulerUnreachableError, dask_client
 from rehabpm.rt import RunStatus
 from rehabpm.study.metrics import METRIC_KEYS
 from rehabpm.study.report import write_report
@@ -97,44 +97,18 @@ def open_client(
     workers: int | None = None,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> Iterator[Client]:
-    """A client of the cluster at ``scheduler``, or of a new ``LocalCluster``.
-
-    The local cluster has ``workers`` processes (default: the CPUs this process
-    may use) of one thread each (a run is single-threaded Python and MuJoCo: a
-    second thread would only contend for the GIL), its HTTP server (the dashboard
-    when bokeh is installed) on a free port, and is closed on
-    exit. :class:`StudyError` if ``scheduler`` does not answer within
-    ``connect_timeout_s``.
+    """A client of the cluster at ``scheduler``, or of a new local cluster of ``workers``
+    single-threaded processes (:func:`rehabpm.experiments.cluster.dask_client`), closed on
+    exit. :class:`StudyError` if ``scheduler`` does not answer within ``connect_timeout_s``
+    or ``workers`` < 1.
     """
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout=connect_timeout_s, set_as_default=False)
-        except (OSError, ValueError) as exc:  # a timeout is an OSError, a bad address not
-            raise StudyError(
-                f"cannot reach the Dask scheduler at {scheduler} within {connect_timeout_s:g} s "
-                f"({type(exc).__name__}: {exc})"
-            ) from None
-        with client:
+    if workers is not None and workers < 1:
+        raise StudyError(f"--workers must be >= 1, got {workers}")
+    try:
+        with dask_client(scheduler, workers=workers, connect_timeout_s=connect_timeout_s) as client:
             yield client
-        return
-    count = len(os.sched_getaffinity(0)) if workers is None else workers
-    if count < 1:
-        raise StudyError(f"--workers must be >= 1, got {count}")
-    with (
-        # The workers' statistical profiler samples the running thread every 10 ms:
-        # ~7 % of a run's time, for a dashboard nobody looks at (the config is set
-        # before the nannies copy it to their workers).
-        dask.config.set({"distributed.worker.profile.enabled": False}),
-        LocalCluster(
-            n_workers=count,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",  # any free port: never a clash with another cluster
-            host="127.0.0.1",
-        ) as cluster,
-        Client(cluster, set_as_default=False) as client,
-    ):
-        yield client
+    except SchedulerUnreachableError as exc:  # only opening the client raises it
+        raise StudyError(str(exc)) from None
 
 
 def json_ready(value: object) -> object:

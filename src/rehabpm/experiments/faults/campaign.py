@@ -20,9 +20,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import dask
-from distributed import Client, LocalCluster
-
+from rehabpm.experiments.cluster import dask_client
 from rehabpm.experiments.faults.harness import Case, run_case
 
 __all__ = ["CONNECT_TIMEOUT_S", "run_campaign"]
@@ -49,34 +47,13 @@ def _run_on_dask(
     progress: Callable[[str], None] | None,
 ) -> dict[str, dict]:
     """The ``pooled`` cases as Dask tasks (sent by name), their entries by id."""
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout=connect_timeout_s, set_as_default=False)
-        except (OSError, ValueError) as exc:  # TimeoutError is an OSError; a bad address
-            raise OSError(
-                f"cannot reach the Dask scheduler at {scheduler} within "
-                f"{connect_timeout_s:g} s ({type(exc).__name__}: {exc})"
-            ) from None
-        cluster = None
-    else:
-        # Single-threaded processes: a case is single-threaded Python and MuJoCo.
-        # Its HTTP server (the dashboard, if bokeh is there) on any free port: 8787, the
-        # default, would clash with another cluster (a parallel test session's).
-        # No statistical profiler in the workers: it samples the running thread every
-        # 10 ms, ~7 % of a case's time (the nannies copy the config to their workers).
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
-            cluster = LocalCluster(
-                n_workers=min(workers, len(pooled)),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                host="127.0.0.1",
-            )
-        client = Client(cluster, set_as_default=False)
     results = {}
-    try:
+    # The local cluster: no more workers than cases.
+    with dask_client(
+        scheduler, workers=min(workers, len(pooled)), connect_timeout_s=connect_timeout_s
+    ) as client:
         # A remote worker's working folder is not ours: it gets the absolute path.
-        folders = {c.id: out / c.id if cluster else (out / c.id).resolve() for c in pooled}
+        folders = {c.id: (out / c.id).resolve() if scheduler else out / c.id for c in pooled}
         futures = {
             c.id: client.submit(_run_table_case, c.id, str(folders[c.id]), pure=False, retries=1)
             for c in pooled
@@ -85,10 +62,6 @@ def _run_on_dask(
             if progress is not None:
                 progress(case_id)
             results[case_id] = future.result()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
     return results
 
 
