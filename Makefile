@@ -35,6 +35,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_ros2.py --out out/bench/ros2.json
 	$(BIN)/python benchmarks/bench_recording.py --out out/bench/recording.json
 	$(BIN)/python benchmarks/bench_interaction.py --out out/bench/interaction.json
+	$(BIN)/python benchmarks/bench_dynamics.py
+	$(BIN)/python benchmarks/bench_controllers.py
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

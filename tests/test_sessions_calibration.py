@@ -96,8 +96,10 @@ def test_a_calibration_is_stored_unaccepted_and_enforced_once_accepted(calibrate
     assert (f"outside the patient's range [{calibration.measured_min_deg:.1f}, "
             f"{calibration.measured_max_deg:.1f}] deg") in message  # fmt: skip
     # One inside it passes.
-    inside = {"knee_min_deg": 65.0,
-              "knee_max_deg": calibration.measured_max_deg - CHECK_ROM_MARGIN_DEG - 0.5}
+    inside = {
+        "knee_min_deg": 65.0,
+        "knee_max_deg": calibration.measured_max_deg - CHECK_ROM_MARGIN_DEG - 0.5,
+    }
     prepare_exercise("knee_flexion_extension", patient_model(db, "P-0301"), robot=ROBOT,
                      parameters=inside)  # fmt: skip
 
