@@ -80,7 +80,7 @@ def main() -> None:
             f"{rt.summary.cycle.overruns} of {rt.summary.cycle.cycles}, "
             f"{rt.summary.cycle.compute_us.p99:.0f} ({rt.summary.status.value})",
         )
-    Console().print(table)
+    Console(width=170).print(table)
 
 
 if __name__ == "__main__":
