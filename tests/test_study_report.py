@@ -143,3 +143,22 @@ def test_the_report_is_the_same_bytes_every_time(study, tmp_path) -> None:
     for a, b in zip(first, second, strict=True):
         assert a.read_bytes() == b.read_bytes()
     assert "Date" not in first[0].read_text()  # no date in the SVG metadata
+
+
+def test_the_summary_shows_the_lag_and_the_commands_spectrum_above_50_hz(study) -> None:
+    page = render_html(study)
+    lag = re.search(r"<tr><td>PID</td><td>lag \(ms\)</td>(.*?)</tr>", page)
+    assert lag is not None and lag.group(1).count("<td>10.000 ± 0.000</td>") == 4  # 0.01 s each
+    # At 100 Hz there is no band above 50 Hz: shown as missing, not as zero.
+    spectrum = re.search(r"<tr><td>PID</td><td>power above 50 Hz \(%\)</td>(.*?)</tr>", page)
+    assert spectrum is not None and spectrum.group(1).count("<td>–</td>") == 4
+    at_1_khz = {**study, "runs": [
+        {**e, "metrics": {**e["metrics"], "hf_share": [0.25, 0.5, 0.0, 0.01]}}
+        for e in study["runs"]
+    ]}  # fmt: skip
+    row = re.search(
+        r"<tr><td>LABC</td><td>power above 50 Hz \(%\)</td>(.*?)</tr>", render_html(at_1_khz)
+    )
+    assert row is not None
+    cells = re.findall(r"<td>([^<]*)</td>", row.group(1))
+    assert cells == ["25.000 ± 0.000", "50.000 ± 0.000", "0.000 ± 0.000", "1.000 ± 0.000"]

@@ -315,13 +315,20 @@ _UNITS = {"rmse_m": ("RMSE", "mm", MM_PER_M), "max_error_m": ("MaxError", "mm", 
           "tvc": ("TVC", "V", 1.0)}  # fmt: skip
 """How the report shows each per-joint metric: name, unit, factor from ``study.json``'s SI."""
 
+_DESCRIPTIVE = {"lag_s": ("lag", "ms", 1e3), "hf_share": ("power above 50 Hz", "%", 100.0),
+                "hf_rms": ("RMS above 50 Hz", "mV", 1e3)}  # fmt: skip
+"""Per-joint metrics shown but not tested: the lag and the command's spectrum above 50 Hz
+(none when the command is sampled at 100 Hz: it has no band above its Nyquist frequency)."""
+
 
 def _summary_table(study: Mapping) -> str:
     rows = ["<table><tr><th>controller</th><th>metric</th>"]
     rows[0] += "".join(f"<th>{j}</th>" for j in JOINT_NAMES) + "</tr>"
     for name in _controllers(study):
-        for metric, (label, unit, scale) in _UNITS.items():
+        for metric, (label, unit, scale) in {**_UNITS, **_DESCRIPTIVE}.items():
             label = f"{label} ({unit})"
+            if any(metric not in e["metrics"] for e in _completed(study, name)):
+                continue
             values = _per_joint(study, name, metric, scale)
             cells = "".join(f"<td>{_pm(*_mean_sd(values[:, j]))}</td>" for j in range(4))
             rows.append(f"<tr><td>{html.escape(name.upper())}</td><td>{label}</td>{cells}</tr>")
