@@ -23,20 +23,14 @@ import statistics
 from rich.console import Console
 from rich.table import Table
 
+from bench_kinematics import machine_info
 from rehabpm.run import run_deployment
 from rehabpm.study.runs import CONTROLLERS, controller_deployment
 
 
 def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.machine()} {model}, {len(os.sched_getaffinity(0))} CPUs"
+    info = machine_info()
+    return f"{platform.machine()} {info['cpu_model']}, {len(os.sched_getaffinity(0))} CPUs"
 
 
 def costs(robot: str, controller: str, seconds: float) -> tuple[float, float, float]:

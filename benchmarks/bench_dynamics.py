@@ -27,10 +27,10 @@ import os
 import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
+from bench_kinematics import machine_info
 from rehabpm.dynamics import DynamicsModel, gravity_forces, inverse_dynamics
 from rehabpm.kinematics import inverse, inverse_full, jacobian
 from rehabpm.robot import Robot
@@ -41,17 +41,6 @@ HOME_BOX = {
     "upv_lab_config1": ((-0.10, 0.65, -0.05, -0.20), (0.10, 0.72, 0.15, 0.15)),
     "upv_5p_config1": ((-0.10, 0.88, -0.05, -0.15), (0.10, 0.98, 0.15, 0.10)),
 }
-
-
-def cpu_model() -> str:
-    """The ``model name`` of ``/proc/cpuinfo`` (or the platform's processor string)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def states(robot: Robot, n: int, seed: int = 0):
@@ -120,7 +109,7 @@ def main() -> None:
         for group, name, call, arguments, number in cases:
             rounds[group, name].append(mean_call_s(call, arguments, number))
     print(
-        f"machine: {platform.machine()}, {cpu_model()}, {os.cpu_count()} CPU(s); "
+        f"machine: {platform.machine()}, {machine_info()['cpu_model']}, {os.cpu_count()} CPU(s); "
         f"robot {args.robot}; {args.repeats} rounds; {len(one)} states per single-pose case"
     )
     print(f"{'':28s} {'case':34s} {'median':>10s} {'ratio':>7s} {'worst':>7s}")

@@ -135,6 +135,17 @@ class _ModelBased(Component):
             a, v if self._viscous else self._zero, speed, self._smoothing, self._load
         )
 
+    def inverse_model(self, pose, v, a, speed) -> list[float]:
+        """The motors' force for joint acceleration ``a`` at the measured ``pose`` and ``v``:
+        the bodies' ``M a + h`` (:meth:`DynamicsModel.joint_forces`) plus the drives' load
+        (the Coulomb term's sign at ``speed``)."""
+        bodies = self._model.joint_forces(pose, v, a)
+        load = self.drive_load(a, v, speed)
+        force = self._force
+        for k in range(4):
+            force[k] = bodies[k] + load[k]
+        return force
+
     def update_hook(self) -> None:
         read_q, read_v, read_r, read_pose = self._reads
         fq, q = read_q()
@@ -251,12 +262,7 @@ class ComputedTorque(_ModelBased):
         a, kp, kd = self._a, self._kp, self._kd
         for k in range(4):
             a[k] = a_ref[k] + kd[k] * (v_ref[k] - v[k]) + kp[k] * (r[k] - q[k])
-        bodies = self._model.joint_forces(pose, v, a)
-        load = self.drive_load(a, v, v_ref)
-        force = self._force
-        for k in range(4):
-            force[k] = bodies[k] + load[k]
-        return force
+        return self.inverse_model(pose, v, a, v_ref)
 
 
 # --------------------------------------------------------------------------- #
@@ -312,12 +318,7 @@ class LinearAlgebraController(_ModelBased):
             a[k] = (v_star[k] - k2 * (previous - v[k]) - v[k]) / T
         self._v_star_last = list(v_star)
         self.desired_speed = self._v_star_last
-        bodies = self._model.joint_forces(pose, v, a)
-        load = self.drive_load(a, v, v_star)
-        force = self._force
-        for k in range(4):
-            force[k] = bodies[k] + load[k]
-        return force
+        return self.inverse_model(pose, v, a, v_star)
 
     @property
     def gains(self) -> tuple[float, float]:
