@@ -33,6 +33,7 @@ from rehabpm.components.reference import ReferenceInbox
 from rehabpm.components.safety import safety_mode_of
 from rehabpm.components.safety_events import Homing, SafetyLog, SafetyMode
 from rehabpm.geometry import robot_file
+from rehabpm.hardware.backend import command_limit_problems, hardware_settings
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot
 from rehabpm.rt import (
@@ -67,6 +68,7 @@ __all__ = [
     "Attachment",
     "Run",
     "RunHooks",
+    "check_hardware",
     "final_safety_mode",
     "load_deployment",
     "movement_properties",
@@ -76,8 +78,13 @@ __all__ = [
 
 
 def load_deployment(path: str | Path) -> Deployment:
-    """Load and validate a deployment with the robot's component types."""
+    """Load and validate a deployment with the robot's component types (and its
+    ``[hardware]`` table, :func:`rehabpm.hardware.backend.hardware_settings`)."""
     deployment = Deployment.load(path, REGISTRY)
+    try:
+        hardware_settings(deployment.extra.get("hardware"), str(path))
+    except ValueError as exc:
+        raise DeploymentError(str(exc)) from None
     tracking = deployment.extra.get("tracking", {})
     for key in ("measured", "reference"):
         name = tracking.get(key) if isinstance(tracking, dict) else None
@@ -101,6 +108,34 @@ def robot_of(deployment: Deployment) -> Robot:
         if relative.suffix == ".toml" and relative.is_file():
             return Robot.load(relative)
     return Robot.load(name if candidate.suffix == ".toml" else robot_file(name))
+
+
+def check_hardware(deployment: Deployment, robot: Robot) -> None:
+    """Refuse, before anything starts, what the deployment's hardware cannot do.
+
+    The ``[hardware]`` backend must be one the runner can start (the twin today:
+    the real backends are driven by their own tools until the runner starts them),
+    and no component's command limit may exceed the analog outputs' range
+    (``robot.cards.dac_range_v``).
+
+    Raises:
+        DeploymentError: naming the setting and the limit.
+    """
+    where = str(deployment.source or "deployment")
+    try:
+        settings = hardware_settings(deployment.extra.get("hardware"), where)
+    except ValueError as exc:
+        raise DeploymentError(str(exc)) from None
+    problems = command_limit_problems(
+        [(c.name, c.properties) for c in deployment.spec.component], robot.cards.dac_range_v
+    )
+    if problems:
+        raise DeploymentError(f"{where}: " + "; ".join(problems))
+    if settings.backend != "twin":
+        raise DeploymentError(
+            f"{where}: [hardware] backend = {settings.backend!r}: run_deployment starts only "
+            "the twin so far (docs/hardware.md: what each backend does today)"
+        )
 
 
 def movement_properties(kind: str, **parameters: Any) -> dict:
@@ -222,6 +257,7 @@ def run_deployment(
         for name, values in (properties or {}).items():
             deployment = deployment.with_properties(name, values)
         robot = robot_of(deployment) if robot is None else robot
+        check_hardware(deployment, robot)
         extra_components, extra_connections = [], []
         for attachment in attachments:
             components, connections = attachment.extras()
