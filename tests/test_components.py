@@ -266,3 +266,76 @@ def test_ports_report_freshness_through_a_component(robot):
     source.write(robot.geometry.home_pose)
     assert port.read()[0] is Freshness.NEW
     assert port.read()[0] is Freshness.OLD
+
+
+class _LoggingCards:
+    """A DAC and digital I/O that log every call in order (the safe order is asserted)."""
+
+    def __init__(self) -> None:
+        self.log: list[str] = []
+        self._watchdog = False
+
+    # the AnalogOutput protocol
+    def write(self, volts=None, **outputs):  # the DAC's write(volts) and the DIO's write(...)
+        if volts is not None:
+            self.log.append("0 V" if not np.any(volts) else "volts")
+            return np.asarray(volts, dtype=float)
+        for name, value in outputs.items():
+            if name == "watchdog":
+                if value != self._watchdog:
+                    self.log.append("watchdog toggled")
+                self._watchdog = value
+            else:
+                self.log.append(f"{name}={value}")
+        return None
+
+    def read_back(self) -> np.ndarray:
+        return np.zeros(4)
+
+    def read(self):
+        from rehabpm.hardware.cards import DigitalInputs
+
+        return DigitalInputs(
+            emergency_stop=False, watchdog_ok=self.log.count("watchdog toggled") > 0
+        )
+
+    def outputs(self):
+        from rehabpm.hardware.cards import DigitalOutputs
+
+        return DigitalOutputs(watchdog=self._watchdog)
+
+
+def test_actuator_card_starts_and_stops_in_the_safe_order() -> None:
+    """Start: 0 V, watchdog, enable, then brakes released after the settle delay (0 V held
+    until then); stop: 0 V first, then brakes, then disable."""
+    cards = _LoggingCards()
+    clock = Clock(PERIOD_S)
+    c = ActuatorCard("act", {"brake_release_delay_s": 0.003})
+    u = feed(c, "u")
+    assert c.configure({"dac": cards, "dio": cards, "clock": clock})
+    cards.log.clear()
+    assert c.start()
+    assert cards.log == [
+        "0 V", "brake_release=False", "amplifier_enable=False", "watchdog toggled",
+        "amplifier_enable=True",
+    ]  # fmt: skip
+    cards.log.clear()
+    u.write([1.0, 1.0, 1.0, 1.0])
+    for k in range(4):
+        clock.now_s = k * PERIOD_S
+        c.update()
+    assert cards.log == [
+        "watchdog toggled", "watchdog toggled", "watchdog toggled",  # 0, 1, 2 ms: settling
+        "watchdog toggled", "brake_release=True", "volts",  # 3 ms: released, then the command
+    ]  # fmt: skip
+    cards.log.clear()
+    c.stop()
+    assert cards.log == ["0 V", "brake_release=False", "amplifier_enable=False"]
+
+
+def test_actuator_card_delay_needs_a_clock() -> None:
+    cards = _LoggingCards()
+    c = ActuatorCard("act", {"brake_release_delay_s": 6.0})
+    feed(c, "u")
+    assert not c.configure({"dac": cards, "dio": cards})
+    assert "needs the executor's clock" in c.error_reason

@@ -1,11 +1,14 @@
 """``ActuatorCard``: control action (V) -> the analog output card, and the drives' digital I/O.
 
 Safe whenever it is not running: 0 V out, brakes engaged, amplifiers
-disabled. ``start`` makes the drives ready in this order: toggle the
-watchdog (its relay closes while the enable is still off), enable the
-amplifiers, release the brakes. ``stop`` (and any fault) reverses it: 0 V,
-brakes engaged, amplifiers disabled. Every cycle toggles the watchdog, so
-a loop that stops running lets the watchdog relay drop the drives.
+disabled. ``start`` makes the drives ready in this order (the same for every
+backend, docs/hardware.md): outputs to 0 V, toggle the watchdog (its relay
+closes while the enable is still off), enable the amplifiers, and release
+the brakes once ``brake_release_delay_s`` has passed (the outputs stay at
+0 V until then; the lab waits 6 s; 0, the default, releases them at start).
+``stop`` (and any fault) reverses it: 0 V first, then brakes engaged, then
+amplifiers disabled. Every cycle toggles the watchdog, so a loop that stops
+running lets the watchdog relay drop the drives.
 
 A non-finite control action is never written: the card gets 0 V and the
 component goes to RunTimeError.
@@ -20,12 +23,15 @@ from pydantic import BaseModel, ConfigDict
 
 from rehabpm.components._common import NO_DATA, joints_port
 from rehabpm.rt import Component, PortSpec
-from rehabpm.schema import Positive4
+from rehabpm.schema import NonNegative, Positive4
 
 
 class ActuatorCardProperties(BaseModel):
     model_config = ConfigDict(extra="forbid")
     u_max_v: Positive4 = [5.0, 5.0, 5.0, 5.0]
+    brake_release_delay_s: NonNegative = 0.0
+    """Settle time between enabling the amplifiers and releasing the brakes (needs the
+    executor's clock); the command stays at 0 V until the brakes are released."""
 
 
 class ActuatorCard(Component):
@@ -54,6 +60,11 @@ class ActuatorCard(Component):
         self._read_u, self._read_enable = self._in.reader(), self._enable.reader()
         self._latched_off = False
         self._out = self.output("volts")
+        self._delay_s = self.properties.brake_release_delay_s
+        self._clock = self.resources.get("clock")
+        if self._delay_s > 0.0 and self._clock is None:
+            self.error_reason = "brake_release_delay_s needs the executor's clock"
+            return False
         self._safe()
         return True
 
@@ -66,7 +77,11 @@ class ActuatorCard(Component):
             self.error_reason = "watchdog relay did not close"
             return False
         self._dio.write(amplifier_enable=True)
-        self._dio.write(brake_release=True)
+        self._released = self._delay_s == 0.0
+        if self._released:
+            self._dio.write(brake_release=True)
+        else:
+            self._release_at_s = self._clock.now_s + self._delay_s
         return True
 
     def update_hook(self) -> None:
@@ -79,6 +94,11 @@ class ActuatorCard(Component):
                 self._safe()
         if self._latched_off:
             return
+        if not self._released:
+            if self._clock.now_s + 1e-12 < self._release_at_s:
+                return  # settling: 0 V, brakes engaged
+            self._released = True
+            self._dio.write(brake_release=True)
         fresh, u = self._read_u()
         if fresh is NO_DATA:
             return
@@ -107,6 +127,7 @@ class ActuatorCard(Component):
         self._safe()
 
     def _safe(self) -> None:
+        """0 V first, then the brakes, then the amplifiers off."""
         self._dac.write(np.zeros(4))
         self._dio.write(brake_release=False)
         self._dio.write(amplifier_enable=False)
