@@ -67,6 +67,9 @@ def test_metrics_recomputed_by_another_reader_equal_the_studys(labc_run) -> None
     assert cartesian["x_mm"] == pytest.approx(1e3 * np.sqrt(np.mean(d[:, 0] ** 2)), rel=1e-9)
     assert cartesian["z_mm"] == pytest.approx(1e3 * np.sqrt(np.mean(d[:, 1] ** 2)), rel=1e-9)
     assert cartesian["yaw_mrad"] == pytest.approx(1e3 * np.sqrt(np.mean(d[:, 3] ** 2)), rel=1e-9)
+    # No trace.npz beside the recording (it would duplicate it); the rest is there.
+    assert not (out / "trace.npz").exists()
+    assert {"run.json", "summary.json", "safety_events.json"} <= {p.name for p in out.iterdir()}
     # The run was real: it tracked within a millimetre and its command moved.
     assert 0.0 < max(m["rmse_m"]) < 1e-3 and min(m["tvc"]) > 0.1
 

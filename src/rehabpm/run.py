@@ -229,6 +229,7 @@ def run_deployment(
     hooks: RunHooks | None = None,
     robot: Robot | None = None,
     resources: Mapping[str, Any] | None = None,
+    trace_file: bool = True,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
@@ -246,7 +247,8 @@ def run_deployment(
     ``path`` may be an already loaded :class:`~rehabpm.rt.Deployment`.
     ``robot`` replaces the robot the deployment names (``--robot``); ``resources``
     are given to the components besides the run's own (e.g. a patient's leg model).
-    ``out_dir`` also gets ``safety_events.json`` and ``trace.npz``.
+    ``out_dir`` also gets ``safety_events.json`` and, unless ``trace_file=False`` (when the
+    recording holds what is needed), ``trace.npz``.
     """
     hooks = hooks or RunHooks()
     resources_given = dict(resources or {})
@@ -369,10 +371,11 @@ def run_deployment(
         (out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         (out / "safety_events.json").write_text(json.dumps(
             [e.to_dict(with_data=True) for e in safety_log.events], indent=1) + "\n")  # fmt: skip
-        # Not compressed: zlib gains little on float samples and took 0.1 s per 20 s run.
-        np.savez(out / "trace.npz", time_s=result.trace_time_s, **{
-            name.replace(".", "__"): values for name, values in result.trace.items()
-        })  # fmt: skip
+        if trace_file:
+            # Not compressed: zlib gains little on float samples and took 0.1 s per 20 s run.
+            np.savez(out / "trace.npz", time_s=result.trace_time_s, **{
+                name.replace(".", "__"): values for name, values in result.trace.items()
+            })  # fmt: skip
     return Run(deployment, result, summary, graph)
 
 

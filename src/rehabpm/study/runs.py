@@ -196,9 +196,10 @@ def _draws(spec: RunSpec, home: np.ndarray) -> dict:
 
 
 def run_one(spec: RunSpec, out_dir: str | Path) -> dict:
-    """Run ``spec`` on a fresh twin; write ``out_dir/recording``, ``summary.json`` and
-    ``run.json``; return the run's entry (``controller``, ``run``, ``seed``, ``status``,
-    ``metrics``, ``settings``).
+    """Run ``spec`` on a fresh twin; write ``out_dir/recording``, ``summary.json``,
+    ``safety_events.json`` and ``run.json`` (no ``trace.npz``: the recording has it);
+    return the run's entry (``controller``, ``run``, ``seed``, ``status``, ``metrics``,
+    ``settings``).
 
     Raises:
         ValueError, FileNotFoundError: a deployment, reference or setting is refused.
@@ -247,6 +248,7 @@ def run_one(spec: RunSpec, out_dir: str | Path) -> dict:
         record=True,
         recorder_process=False,  # a Dask worker is a daemon process: no children
         hooks=RunHooks(twin=twin),
+        trace_file=False,  # the recording has it all (a 1 kHz run's trace is 9 MB more)
     )
     metrics = metrics_from_recording(out / "recording", robot)
     summary = run.summary
