@@ -17,6 +17,8 @@ from rehabpm.hardware.advantech import (
     Pci1784Emulator,
     Pci1784Wiring,
     PciCard,
+    biodaq,
+    comedi,
     find_pci_cards,
 )
 from rehabpm.hardware.advantech.registers import (
@@ -365,3 +367,66 @@ def test_wiring_refuses_shared_or_missing_bits() -> None:
         Pci1784Wiring(watchdog_ok_bit=3)
     with pytest.raises(CardError, match="inputs are distinct"):
         Pci1784Wiring(patient_stop_bit=4)
+
+
+# --------------------------------------------------------------------------- #
+# The optional routes
+# --------------------------------------------------------------------------- #
+
+
+class FakeComedi:
+    """The libcomedi functions ComediDac calls, recording every data write."""
+
+    def __init__(self) -> None:
+        self.writes: list[tuple[int, int, int, int]] = []
+        self.closed = False
+
+    def comedi_open(self, path: bytes) -> int:
+        return 1 if path == b"/dev/comedi0" else 0
+
+    def comedi_close(self, dev: int) -> int:
+        self.closed = True
+        return 0
+
+    def comedi_find_subdevice_by_type(self, dev: int, kind: int, start: int) -> int:
+        return 0 if kind == comedi.COMEDI_SUBD_AO else -1
+
+    def comedi_find_range(self, dev, subd, chan, unit, lo, hi) -> int:
+        return {(0.0, 5.0): 0, (0.0, 10.0): 1, (-5.0, 5.0): 2, (-10.0, 10.0): 3}.get((lo, hi), -1)
+
+    def comedi_get_maxdata(self, dev, subd, chan) -> int:
+        return 4095
+
+    def comedi_data_write(self, dev, subd, chan, range_, aref, data) -> int:
+        self.writes.append((chan, range_, aref, data))
+        return 1
+
+
+def test_comedi_dac_zeroes_on_attach_writes_codes_and_refuses_nan() -> None:
+    lib = FakeComedi()
+    dac = comedi.ComediDac(range_v=(-10.0, 10.0), library=lib)
+    assert lib.writes == [(n, 3, 0, 2048) for n in range(4)]
+    lib.writes.clear()
+    assert dac.write(np.array([10.0, -10.0, 5.0, 0.0])).tolist() == [4095, 0, 3072, 2048]
+    assert [w[3] for w in lib.writes] == [4095, 0, 3072, 2048]
+    with pytest.raises(CardError, match="channel 1 value nan"):
+        dac.write(np.array([1.0, math.nan, 0.0, 0.0]))
+    assert dac.read_back().tolist() == [0.0] * 4
+    dac.close()
+    assert lib.closed
+    with pytest.raises(CardError, match="comedi_open"):
+        comedi.ComediDac("/dev/comedi9", library=FakeComedi())
+
+
+def test_the_optional_routes_refuse_with_one_clear_reason(monkeypatch) -> None:
+    monkeypatch.setattr(comedi.ctypes.util, "find_library", lambda name: None)
+    assert comedi.available() == (False, "libcomedi not found: install Debian's libcomedi0")
+    with pytest.raises(CardError, match="libcomedi not found"):
+        comedi.ComediDac()
+    ok, reason = biodaq.available()
+    assert not ok
+    assert reason.startswith("libbiodaq not found")
+    with pytest.raises(CardError, match="libbiodaq not found"):
+        biodaq.open_cards()
+    monkeypatch.setattr(biodaq.ctypes.util, "find_library", lambda name: "libbiodaq.so")
+    assert biodaq.available() == (False, "libbiodaq found, but " + biodaq.NOT_WRITTEN)
