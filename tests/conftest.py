@@ -38,6 +38,7 @@ def upv_lab_trajectory() -> tuple[np.ndarray, np.ndarray]:
 
 WALL_CLOCK_MODULES = frozenset({
     "test_benchmarks",
+    "test_canopen",
     "test_cli",
     "test_console_browser",
     "test_console_runs",

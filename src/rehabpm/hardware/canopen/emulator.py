@@ -1,0 +1,228 @@
+"""An emulated CiA 402 drive on a CANopen bus, backed by plain callables.
+
+:class:`EmulatedDrive` is canopen's ``LocalNode`` built from the shipped EDS (SDO server,
+NMT slave, producer heartbeat, PDOs) plus what the library leaves to the device: the CiA
+402 state machine (:mod:`.statemachine`) driven from the object-write callbacks, the PDO
+maps re-read from its object dictionary when NMT starts it (the master configures them
+by SDO in pre-operational), the TPDOs published on each SYNC, and the consumer heartbeat.
+
+The motor behind it is three callables, so a test can put the twin or a simple model
+there: ``motor_angle_rad()`` and ``motor_speed_rad_s()`` read the axis's motor, and
+``apply(torque_nm, brake_engaged)`` commands it. The drive applies its target torque
+(0x6071, per mille of 0x6076) only in *Operation enabled* and with its brake output
+released (0x60FE:01 bit 0 clear); in any other state it commands 0 N m and the brake.
+When the consumer heartbeat (0x1016:01) of the controller is not received for its time,
+it acts as 0x6007 says (quick stop by default) and so commands 0 N m and the brake.
+
+Callbacks run on the drive network's receive thread and the heartbeat monitor's thread;
+one lock serialises them.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from collections.abc import Callable
+
+import canopen
+
+from rehabpm.hardware.canopen import EDS_PATH
+from rehabpm.hardware.canopen.statemachine import AbortOption, Cia402StateMachine, State
+
+__all__ = ["EmulatedDrive"]
+
+_NMT_START = 0x01
+_SYNC_ID = 0x80
+_BRAKE_BIT = 0x1
+
+
+class EmulatedDrive:
+    """One CiA 402 drive (node ``node_id``) on ``network``, its motor behind callables.
+
+    Args:
+        node_id: the drive's CANopen node id (1-127).
+        network: a connected ``canopen.Network`` (the drives' side of the bus).
+        motor_angle_rad: the motor's angle, rad (read on each SYNC).
+        motor_speed_rad_s: the motor's speed, rad/s (read on each SYNC).
+        apply: takes the torque to produce, N m, and whether the brake is engaged;
+            called whenever either changes.
+        counts_per_rad: encoder counts per motor radian (0x6064 = round(angle * this)).
+        monitor_period_s: how often the heartbeat monitor looks at the clock.
+    """
+
+    def __init__(
+        self,
+        node_id: int,
+        network: canopen.Network,
+        *,
+        motor_angle_rad: Callable[[], float],
+        motor_speed_rad_s: Callable[[], float],
+        apply: Callable[[float, bool], None],
+        counts_per_rad: float,
+        monitor_period_s: float = 0.001,
+    ) -> None:
+        self.node = canopen.LocalNode(node_id, str(EDS_PATH))
+        self.machine = Cia402StateMachine()
+        self._angle = motor_angle_rad
+        self._speed = motor_speed_rad_s
+        self._apply = apply
+        self._counts_per_rad = counts_per_rad
+        self._lock = threading.RLock()
+        self._command: tuple[float, bool] | None = None
+        self._heartbeat_producer: int | None = None
+        self._heartbeat_timeout_s = 0.0
+        self._last_heartbeat_s = math.inf
+        self.heartbeat_lost_at_s: float | None = None
+        """``time.monotonic()`` when the controller's heartbeat was declared lost."""
+        self.node.add_write_callback(self._on_write)
+        network.add_node(self.node)
+        network.subscribe(0, self._on_nmt)
+        network.subscribe(_SYNC_ID, self._on_sync)
+        self._network = network
+        self._rpdo_subscribed: set[int] = set()
+        self._stop = threading.Event()
+        self._monitor = threading.Thread(
+            target=self._watch_heartbeat, args=(monitor_period_s,), daemon=True,
+            name=f"drive{node_id}-heartbeat",
+        )  # fmt: skip
+        self._monitor.start()
+        self._target_per_mille = 0
+        self._command_motor()
+        self.node.nmt.state = "INITIALISING"  # sends the boot-up message
+        self.node.nmt.state = "PRE-OPERATIONAL"
+
+    # ------------------------------------------------------------------ bus events
+
+    def _on_write(self, index: int, subindex: int, od: object, data: bytes) -> None:
+        with self._lock:
+            if index == 0x6040:
+                (word,) = struct.unpack("<H", data)
+                self.machine.on_controlword(word)
+                self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
+            elif index == 0x1016 and subindex == 1:
+                (entry,) = struct.unpack("<I", data)
+                producer, time_ms = (entry >> 16) & 0x7F, entry & 0xFFFF
+                self._set_consumer(producer, time_ms)
+        if index in (0x6040, 0x6071, 0x60FE):
+            # The LocalNode stores the value only after its callbacks: the command is
+            # computed from the incoming bytes.
+            self._command_motor(incoming=(index, subindex, data))
+
+    def _store(self, index: int, subindex: int, data: bytes) -> None:
+        self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
+
+    def _value(self, index: int, subindex: int = 0) -> int:
+        return self.node.sdo[index].raw if subindex == 0 else self.node.sdo[index][subindex].raw
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        command, target = data[0], data[1]
+        if command == _NMT_START and target in (0, self.node.id):
+            # The master configured the PDOs by SDO: take them from the dictionary.
+            with self._lock:
+                self.node.tpdo.read(from_od=False)
+                self.node.rpdo.read(from_od=False)
+                for pdo_map in self.node.rpdo.map.values():
+                    if pdo_map.enabled and pdo_map.cob_id not in self._rpdo_subscribed:
+                        pdo_map.add_callback(self._on_rpdo)
+                        self._rpdo_subscribed.add(pdo_map.cob_id)
+
+    def _on_rpdo(self, pdo_map: canopen.pdo.PdoMap) -> None:
+        for var in pdo_map.map:
+            if var.length:
+                self.node.set_data(var.index, var.subindex, var.get_data())
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.node.nmt.state != "OPERATIONAL":
+            return
+        with self._lock:
+            position = round(self._angle() * self._counts_per_rad)
+            velocity = round(self._speed() * self._counts_per_rad)
+            torque = self._torque_per_mille()
+            values = {
+                0x6041: self.machine.statusword,
+                0x6064: position,
+                0x606C: velocity,
+                0x6077: torque,
+                0x6061: self._value(0x6060),
+            }
+            for index, value in values.items():
+                self._store(index, 0, self.node.object_dictionary[index].encode_raw(value))
+            for pdo_map in self.node.tpdo.map.values():
+                if not pdo_map.enabled:
+                    continue
+                for var in pdo_map.map:
+                    if var.length and var.index in values:
+                        var.raw = values[var.index]
+                pdo_map.transmit()
+
+    # ------------------------------------------------------------------ heartbeat
+
+    def _set_consumer(self, producer: int, time_ms: int) -> None:
+        self._heartbeat_producer = producer if time_ms else None
+        self._heartbeat_timeout_s = time_ms / 1000.0
+        self._last_heartbeat_s = time.monotonic()
+        self.heartbeat_lost_at_s = None
+        if producer and time_ms:
+            self._network.subscribe(0x700 + producer, self._on_heartbeat)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self._heartbeat_producer is not None and can_id == 0x700 + self._heartbeat_producer:
+            self._last_heartbeat_s = time.monotonic()
+
+    def _watch_heartbeat(self, period_s: float) -> None:
+        while not self._stop.wait(period_s):
+            if self._heartbeat_producer is None or self.heartbeat_lost_at_s is not None:
+                continue
+            now = time.monotonic()
+            if now - self._last_heartbeat_s > self._heartbeat_timeout_s:
+                with self._lock:
+                    self.heartbeat_lost_at_s = now
+                    self.machine.heartbeat_lost(AbortOption(self._value(0x6007)))
+                    self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
+                    self._command_motor()
+
+    # ------------------------------------------------------------------ the motor
+
+    def _torque_per_mille(self) -> int:
+        if self._command is None or self._command[1]:
+            return 0
+        return self._target_per_mille
+
+    def _command_motor(self, incoming: tuple[int, int, bytes] | None = None) -> None:
+        with self._lock:
+            target = self._value(0x6071)
+            outputs = self._value(0x60FE, 1)
+            if incoming is not None:
+                index, subindex, data = incoming
+                if index == 0x6071:
+                    (target,) = struct.unpack("<h", data)
+                elif index == 0x60FE and subindex == 1:
+                    (outputs,) = struct.unpack("<I", data)
+            enabled = self.machine.torque_allowed
+            brake = not enabled or bool(outputs & _BRAKE_BIT)
+            self._target_per_mille = 0 if brake else target
+            rated_nm = self._value(0x6076) / 1000.0
+            command = (self._target_per_mille * rated_nm / 1000.0, brake)
+            if command != self._command:
+                self._command = command
+                self._apply(*command)
+
+    @property
+    def state(self) -> State:
+        """The drive's CiA 402 state."""
+        with self._lock:
+            return self.machine.state
+
+    @property
+    def brake_engaged(self) -> bool:
+        """What the drive last commanded its brake."""
+        with self._lock:
+            return self._command is not None and self._command[1]
+
+    def close(self) -> None:
+        """Stop the heartbeat monitor and the drive's own heartbeat."""
+        self._stop.set()
+        self._monitor.join()
+        self.node.nmt.stop_heartbeat()
