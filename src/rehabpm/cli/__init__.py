@@ -20,6 +20,7 @@ One module per command group, registered here in the order ``--help`` lists them
 render), :mod:`.run` (run, node, inspect), :mod:`.experiments` (experiment
 paper, report, recover, faults), :mod:`.exercises` (exercise list, run),
 :mod:`.sessions` (patient, program, session), :mod:`.study` (study controllers),
+:mod:`.hardware` (hardware list, check),
 :mod:`.console` (console);
 :mod:`.format` holds what they share.
 Importing this package loads neither MuJoCo, matplotlib, mcap, cyclonedds nor Dask:
@@ -30,7 +31,17 @@ from __future__ import annotations
 
 import typer
 
-from rehabpm.cli import console, exercises, experiments, kinematics, run, sessions, study, twin
+from rehabpm.cli import (
+    console,
+    exercises,
+    experiments,
+    hardware,
+    kinematics,
+    run,
+    sessions,
+    study,
+    twin,
+)
 
 __all__ = ["app", "main"]
 
@@ -54,6 +65,7 @@ app.add_typer(sessions.patient_app, name="patient")
 app.add_typer(sessions.program_app, name="program")
 app.add_typer(sessions.session_app, name="session")
 app.add_typer(study.study_app, name="study")
+app.add_typer(hardware.hardware_app, name="hardware")
 console.register(app)
 
 
