@@ -49,7 +49,8 @@ class EmulatedDrive:
         apply: takes the torque to produce, N m, and whether the brake is engaged;
             called whenever either changes.
         counts_per_rad: encoder counts per motor radian (0x6064 = round(angle * this)).
-        monitor_period_s: how often the heartbeat monitor looks at the clock.
+        monitor_period_s: the longest the heartbeat monitor sleeps (it wakes at the
+            consumer time's deadline when that is sooner).
     """
 
     def __init__(
@@ -61,7 +62,7 @@ class EmulatedDrive:
         motor_speed_rad_s: Callable[[], float],
         apply: Callable[[float, bool], None],
         counts_per_rad: float,
-        monitor_period_s: float = 0.001,
+        monitor_period_s: float = 0.005,
     ) -> None:
         self.node = canopen.LocalNode(node_id, str(EDS_PATH))
         self.machine = Cia402StateMachine()
@@ -172,16 +173,23 @@ class EmulatedDrive:
             self._last_heartbeat_s = time.monotonic()
 
     def _watch_heartbeat(self, period_s: float) -> None:
-        while not self._stop.wait(period_s):
+        # Sleep until the consumer time would run out (re-checked at least every
+        # period_s, a new heartbeat moves it), so the loss is seen at its deadline.
+        wait_s = period_s
+        while not self._stop.wait(wait_s):
+            wait_s = period_s
             if self._heartbeat_producer is None or self.heartbeat_lost_at_s is not None:
                 continue
             now = time.monotonic()
-            if now - self._last_heartbeat_s > self._heartbeat_timeout_s:
-                with self._lock:
-                    self.heartbeat_lost_at_s = now
-                    self.machine.heartbeat_lost(AbortOption(self._value(0x6007)))
-                    self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
-                    self._command_motor()
+            remaining_s = self._last_heartbeat_s + self._heartbeat_timeout_s - now
+            if remaining_s > 0.0:
+                wait_s = min(remaining_s, period_s)
+                continue
+            with self._lock:
+                self.heartbeat_lost_at_s = now
+                self.machine.heartbeat_lost(AbortOption(self._value(0x6007)))
+                self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
+                self._command_motor()
 
     # ------------------------------------------------------------------ the motor
 
