@@ -277,3 +277,27 @@ def test_a_lost_controller_heartbeat_quick_stops_and_brakes_every_drive(bench: B
     latencies_s = [m.brake_engaged_at_s - last_heartbeat_s for m in bench.motors]
     print(f"heartbeat loss to brake: {[round(x * 1e3, 2) for x in latencies_s]} ms")
     assert all(CONSUMER_TIMEOUT_S <= x <= CONSUMER_TIMEOUT_S + SYNC_PERIOD_S for x in latencies_s)
+
+
+def test_the_backend_connects_its_own_bus_by_channel_and_closes_it() -> None:
+    channel = f"rehabpm-{uuid.uuid4().hex}"
+    drive_net = network(channel)
+    motor = Motor()
+    drive = EmulatedDrive(
+        7, drive_net, motor_angle_rad=lambda: 1.0, motor_speed_rad_s=lambda: 0.0,
+        apply=motor.apply, counts_per_rad=1000.0,
+    )  # fmt: skip
+    backend = CanopenDrives(
+        [7], channel=channel, interface="virtual", sync_period_s=0.01, heartbeat_s=0.01
+    )
+    try:
+        backend.start()
+        backend.enable()
+        assert backend.encoder.read().tolist() == [1000]
+        assert backend.dio.outputs().amplifier_enable
+    finally:
+        backend.close()
+        drive.close()
+        drive_net.disconnect()
+    assert backend.network.bus is None  # it owned the network: disconnected
+    assert drive.state is State.SWITCH_ON_DISABLED and motor.brake_engaged
