@@ -80,5 +80,5 @@ def test_the_twin_backend_runs_and_the_others_are_refused_by_the_runner(tmp_path
     run = run_deployment(with_hardware(tmp_path, '[hardware]\nbackend = "twin"'), duration_s=0.2)
     assert run.summary.status.value == "completed"
     advantech = with_hardware(tmp_path, '[hardware]\nbackend = "advantech"')
-    with pytest.raises(DeploymentError, match="run_deployment starts only the twin so far"):
+    with pytest.raises(DeploymentError, match=r"'advantech': run_deployment starts the twin"):
         run_deployment(advantech, duration_s=0.2)

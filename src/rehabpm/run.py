@@ -33,7 +33,7 @@ from rehabpm.components.reference import ReferenceInbox
 from rehabpm.components.safety import safety_mode_of
 from rehabpm.components.safety_events import Homing, SafetyLog, SafetyMode
 from rehabpm.geometry import robot_file
-from rehabpm.hardware.backend import command_limit_problems, hardware_settings
+from rehabpm.hardware.backend import HardwareSettings, command_limit_problems, hardware_settings
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot
 from rehabpm.rt import (
@@ -110,13 +110,17 @@ def robot_of(deployment: Deployment) -> Robot:
     return Robot.load(name if candidate.suffix == ".toml" else robot_file(name))
 
 
-def check_hardware(deployment: Deployment, robot: Robot) -> None:
+def check_hardware(deployment: Deployment, robot: Robot) -> HardwareSettings:
     """Refuse, before anything starts, what the deployment's hardware cannot do.
 
-    The ``[hardware]`` backend must be one the runner can start (the twin today:
-    the real backends are driven by their own tools until the runner starts them),
+    The ``[hardware]`` backend must be one the runner can start (the twin, or CANopen
+    drives emulated on a virtual bus: the real backends are driven by their own tools
+    until the runner starts them),
     and no component's command limit may exceed the analog outputs' range
     (``robot.cards.dac_range_v``).
+
+    Returns:
+        The validated ``[hardware]`` settings.
 
     Raises:
         DeploymentError: naming the setting and the limit.
@@ -131,11 +135,17 @@ def check_hardware(deployment: Deployment, robot: Robot) -> None:
     )
     if problems:
         raise DeploymentError(f"{where}: " + "; ".join(problems))
+    if settings.backend == "canopen" and settings.channel is None:
+        return settings  # emulated drives on a virtual bus, backed by the twin
     if settings.backend != "twin":
         raise DeploymentError(
-            f"{where}: [hardware] backend = {settings.backend!r}: run_deployment starts only "
-            "the twin so far (docs/hardware.md: what each backend does today)"
-        )
+            f"{where}: [hardware] backend = {settings.backend!r}"
+            + (f" on {settings.interface} {settings.channel}" if settings.backend == "canopen"
+               else "")
+            + ": run_deployment starts the twin, and CANopen drives emulated on a virtual "
+            "bus, so far (docs/hardware.md: what each backend does today)"
+        )  # fmt: skip
+    return settings
 
 
 def movement_properties(kind: str, **parameters: Any) -> dict:
@@ -254,12 +264,13 @@ def run_deployment(
     resources_given = dict(resources or {})
     twin = hooks.twin
     recording = None
+    drives = None
     try:
         deployment = path if isinstance(path, Deployment) else load_deployment(path)
         for name, values in (properties or {}).items():
             deployment = deployment.with_properties(name, values)
         robot = robot_of(deployment) if robot is None else robot
-        check_hardware(deployment, robot)
+        hardware = check_hardware(deployment, robot)
         extra_components, extra_connections = [], []
         for attachment in attachments:
             components, connections = attachment.extras()
@@ -271,6 +282,12 @@ def run_deployment(
             needs_cards = any(set(cls.requires) & set(CARD_RESOURCES) for cls in types)
             twin = Twin(robot, seed=seed) if needs_cards else None
         activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
+        if hardware.backend == "canopen":
+            if twin is None:
+                raise DeploymentError(
+                    f"{deployment.source}: [hardware] canopen: no card to emulate"
+                )
+            drives = _EmulatedCanopen(twin, hardware, activity_spec.period_s)
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
         if recorder_process is None:
@@ -309,6 +326,8 @@ def run_deployment(
             })  # fmt: skip
             if twin.force_sensor is not None:
                 resources["force_sensor"] = twin.force_sensor
+        if drives is not None:
+            resources.update(drives.resources())
         resources.update(resources_given)
         for attachment in attachments:
             resources.update(attachment.resources())
@@ -318,6 +337,8 @@ def run_deployment(
             resources.update(recording.resources())
             recording.safety_log = safety_log
         hook = hooks.before_period
+        if drives is not None:
+            hook = drives.before_period if hook is None else _both(drives.before_period, hook)
         plant = twin if hook is None or twin is None else _HookedPlant(twin, hook)
         common = {
             "period_s": activity_spec.period_s,
@@ -343,6 +364,8 @@ def run_deployment(
         _close(attachments)  # they hold shared memory; none of them started
         if recording is not None:
             recording.close()
+        if drives is not None:
+            drives.close()
         raise
     started = []
     attached: dict[str, Any] = {}
@@ -356,6 +379,8 @@ def run_deployment(
         for attachment in reversed(started):
             attached[attachment.name] = attachment.stop()
         _close([a for a in attachments if a not in started])
+        if drives is not None:
+            drives.close()
     summary = summarise(
         deployment, result, tracking, twin,
         safety=SafetySummary(
@@ -545,6 +570,59 @@ class _Recording:
 def _close(attachments: Sequence[Attachment]) -> None:
     for attachment in attachments:
         attachment.close()
+
+
+def _both(first: Callable[[Twin, float], None], second: Callable[[Twin, float], None]):
+    def hook(twin: Twin, time_s: float) -> None:
+        first(twin, time_s)
+        second(twin, time_s)
+
+    return hook
+
+
+class _EmulatedCanopen:
+    """``[hardware] backend = "canopen"`` without a bus: emulated CiA 402 drives on a
+    virtual bus backed by the twin (``twin.canopen_bench``), and the backend
+    (``hardware.canopen.CanopenDrives``) whose adapters the components get as their
+    encoder, DAC and digital I/O. Started (NMT, SDO, PDO maps) here; enabled by the
+    actuator card's start; closed in the safe order after the run."""
+
+    def __init__(self, twin: Twin, settings, period_s: float) -> None:
+        from rehabpm.hardware.canopen.backend import CanopenDrives
+        from rehabpm.twin.canopen_bench import DriveBench
+
+        self.bench = DriveBench(twin, tuple(settings.node_ids))
+        try:
+            self.backend = CanopenDrives(
+                tuple(settings.node_ids), channel=self.bench.channel, interface="virtual",
+                # How long a cycle waits for the drives' answers: a lockstep period is not
+                # held to the wall clock, and a busy machine must not make it a fault.
+                sync_period_s=max(period_s, 0.05), heartbeat_s=settings.heartbeat_s,
+                # The drives judge the heartbeat on the wall clock, the loop may run slower.
+                consumer_timeout_s=max(3.0 * settings.heartbeat_s, 0.5),
+                per_mille_per_volt=self.bench.per_mille_per_volt,
+            )  # fmt: skip
+            self.bench.sent = self.backend.dac
+            self.backend.start()
+        except BaseException:
+            self.bench.close()
+            raise
+
+    def resources(self) -> dict:
+        b = self.backend
+        return {"encoder": b.encoder, "dac": b.dac, "dio": b.dio}
+
+    def before_period(self, twin: Twin, time_s: float) -> None:
+        self.bench.before_period(twin, time_s)
+
+    def close(self) -> None:
+        """The backend's safe stop on the bus, then what the drives did onto the twin."""
+        try:
+            self.backend.close()
+        finally:
+            self.backend.stop_heartbeat()
+            self.bench.apply_to_twin()
+            self.bench.close()
 
 
 class _HookedPlant:

@@ -1,0 +1,120 @@
+"""Emulated CiA 402 drives on a virtual CAN bus, backed by the twin.
+
+What ``[hardware] backend = "canopen"`` without a ``channel`` runs on: four
+:class:`~rehabpm.hardware.canopen.emulator.EmulatedDrive` on python-can's
+``virtual`` bus (in this process), whose motors are the twin's. Each drive reads
+its axis's counter as the motor's angle and its true speed, and gives its torque
+back to the twin's analog output at the backend's scale (per mille of the EDS's
+rated torque per volt), with the twin's brakes and enable following the drives'
+states. The controller sees only the backend's adapters.
+
+:meth:`DriveBench.before_period` (the plant's hook, on the loop's thread) waits
+until this cycle's torque commands have reached the drives, then writes them to
+the twin: a lockstep run stays deterministic whatever the bus thread's timing.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import canopen
+import numpy as np
+
+from rehabpm.hardware.canopen.emulator import EmulatedDrive
+from rehabpm.hardware.canopen.statemachine import State
+from rehabpm.twin.twin import Twin
+
+__all__ = ["RATED_TORQUE_NM", "DriveBench"]
+
+RATED_TORQUE_NM = 1.0
+"""0x6076 of the shipped EDS (1000 mN m): per mille of target torque are of this."""
+
+
+class DriveBench:
+    """Four emulated drives on a new virtual bus ``channel``, their motors the twin's."""
+
+    def __init__(
+        self,
+        twin: Twin,
+        node_ids: tuple[int, ...] = (1, 2, 3, 4),
+        *,
+        per_mille_per_volt: float = 100.0,
+        wait_s: float = 0.05,
+    ) -> None:
+        self.twin = twin
+        self.channel = f"rehabpm-drives-{uuid.uuid4().hex}"
+        self.per_mille_per_volt = per_mille_per_volt
+        self.wait_s = wait_s
+        self.counts_per_rad = twin.robot.cards.counts_per_motor_rad
+        self.rad_per_m = twin.robot.drives.motor_rad_per_m.tolist()
+        self.volts = [0.0] * 4
+        self.brakes = [True] * 4
+        self.late_periods = 0
+        self.sent: object = None
+        """The backend's DAC adapter (its ``read_back``: the commands sent); set by the runner."""
+        self._truth = np.zeros(12)
+        # The watchdog relay closes on a toggle with the amplifiers off: the drives' side
+        # of the cabinet is live before the controller enables them.
+        twin.dio.write(amplifier_enable=False, watchdog=True)
+        self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.02
+        self.network.connect(interface="virtual", channel=self.channel)
+        self.drives = [
+            EmulatedDrive(
+                node_id, self.network,
+                motor_angle_rad=lambda k=k: self._angle(k),
+                motor_speed_rad_s=lambda k=k: self._speed(k),
+                apply=lambda torque, brake, k=k: self._apply(k, torque, brake),
+                counts_per_rad=self.counts_per_rad,
+            )
+            for k, node_id in enumerate(node_ids)
+        ]  # fmt: skip
+
+    def _angle(self, axis: int) -> float:
+        counts = int(self.twin.encoder.read()[axis])
+        signed = counts - (1 << 32) if counts >= 1 << 31 else counts
+        return signed / self.counts_per_rad
+
+    def _speed(self, axis: int) -> float:
+        self.twin.actuated_truth(self._truth)
+        return float(self._truth[4 + axis]) * self.rad_per_m[axis]
+
+    def _apply(self, axis: int, torque_nm: float, brake_engaged: bool) -> None:
+        self.volts[axis] = torque_nm / RATED_TORQUE_NM * 1000.0 / self.per_mille_per_volt
+        self.brakes[axis] = brake_engaged
+
+    def _applied(self) -> list[float]:
+        return [0.0 if b else v for v, b in zip(self.volts, self.brakes, strict=True)]
+
+    def before_period(self, twin: Twin, time_s: float) -> None:
+        """This cycle's torque commands, once they reached the drives, onto the twin."""
+        if self.sent is not None:
+            sent = self.sent.read_back().tolist()
+            deadline = time.monotonic() + self.wait_s
+            while True:
+                applied = self._applied()
+                if all(b or abs(a - s) < 1e-9 for a, s, b in zip(applied, sent, self.brakes,
+                                                                   strict=True)):  # fmt: skip
+                    break
+                if time.monotonic() >= deadline:
+                    self.late_periods += 1
+                    break
+                time.sleep(0.0001)
+        self.apply_to_twin()
+
+    def apply_to_twin(self) -> None:
+        """The drives' states onto the twin: enable, brakes, and the torque as DAC volts."""
+        twin = self.twin
+        enabled = all(d.state is State.OPERATION_ENABLED for d in self.drives)
+        twin.dio.write(
+            watchdog=not twin.dio.outputs().watchdog,
+            amplifier_enable=enabled,
+            brake_release=not any(self.brakes),
+        )
+        twin.dac.write(np.array(self._applied()))
+
+    def close(self) -> None:
+        for drive in self.drives:
+            drive.close()
+        self.network.disconnect()
