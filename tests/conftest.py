@@ -39,6 +39,7 @@ def upv_lab_trajectory() -> tuple[np.ndarray, np.ndarray]:
 WALL_CLOCK_MODULES = frozenset({
     "test_benchmarks",
     "test_canopen",
+    "test_canopen_kill",
     "test_canopen_loop",
     "test_cli",
     "test_console_browser",

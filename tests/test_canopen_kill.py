@@ -1,0 +1,111 @@
+"""Killing the controller's process: every emulated drive quick-stops and brakes in time.
+
+The drives run in one process (``hardware.canopen.drives_process``), the controller
+(``CanopenDrives``: drives enabled, brakes released, a torque commanded, SYNC every
+10 ms) in another, on python-can's ``udp_multicast`` bus over the loopback. The
+controller's process is killed with SIGKILL; each drive must be in quick stop with its
+brake engaged and no torque within its consumer heartbeat time (0x1016) of the kill.
+Times are ``CLOCK_MONOTONIC``, the same in every process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+HEARTBEAT_S = 0.02
+CONSUMER_S = 0.1
+NODES = (1, 2, 3, 4)
+
+CONTROLLER = """
+import sys, time
+from rehabpm.hardware.canopen.backend import CanopenDrives
+drives = CanopenDrives({nodes}, interface="udp_multicast", channel="{channel}",
+                       sync_period_s=0.01, heartbeat_s={heartbeat}, consumer_timeout_s={consumer})
+drives.start()
+drives.dio.write(amplifier_enable=True)
+drives.dio.write(brake_release=True)
+drives.dac.write([1.0, -1.0, 0.5, -0.5])
+print("running", flush=True)
+while True:
+    drives.encoder.read()  # the cycle's SYNC
+    time.sleep(0.01)
+"""
+
+
+def _lines(process, until, timeout_s: float) -> list[dict]:
+    """JSON lines of ``process``'s stdout until ``until(lines)`` holds (or the timeout)."""
+    fd = process.stdout.fileno()
+    os.set_blocking(fd, False)
+    lines: list[dict] = []
+    buffer = b""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not until(lines):
+        try:
+            chunk = os.read(fd, 65536)
+        except BlockingIOError:
+            chunk = b""
+        if chunk:
+            buffer += chunk
+            *complete, buffer = buffer.split(b"\n")
+            lines.extend(json.loads(line) for line in complete if line.strip())
+        else:
+            time.sleep(0.002)
+    return lines
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
+
+
+def test_killing_the_controller_quick_stops_and_brakes_every_drive(channel) -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    drives = subprocess.Popen(
+        [sys.executable, "-m", "rehabpm.hardware.canopen.drives_process",
+         "--interface", "udp_multicast", "--channel", channel],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+    )  # fmt: skip
+    controller = None
+    try:
+        assert _lines(drives, lambda ls: any(x.get("ready") for x in ls), 30.0), "no drives"
+        code = CONTROLLER.format(nodes=NODES, channel=channel, heartbeat=HEARTBEAT_S,
+                                 consumer=CONSUMER_S)  # fmt: skip
+        controller = subprocess.Popen([sys.executable, "-c", code], env=env)
+        # Every drive applying its torque with its brake released: the robot is live.
+        live = _lines(drives, lambda ls: {x["node"] for x in ls if "node" in x
+                                          and not x["brake"] and x["torque_nm"] != 0} == set(NODES),
+                      30.0)  # fmt: skip
+        assert {x["node"] for x in live if not x["brake"]} == set(NODES), live
+        assert controller.poll() is None
+        time.sleep(0.2)  # running a while: heartbeats and SYNCs flowing
+        killed_at = time.monotonic()
+        controller.send_signal(signal.SIGKILL)
+        controller.wait(5)
+        stopped = _lines(drives, lambda ls: {x["node"] for x in ls if x["brake"]} == set(NODES),
+                         5.0)  # fmt: skip
+        braked = {}
+        for line in stopped:
+            if line["brake"] and line["node"] not in braked:
+                braked[line["node"]] = line
+        assert set(braked) == set(NODES), stopped
+        delays = {node: line["t"] - killed_at for node, line in braked.items()}
+        print(f"brake after the kill, s (consumer time {CONSUMER_S} s): {delays}")
+        for node, line in braked.items():
+            assert line["torque_nm"] == 0.0 and line["state"] == "QUICK_STOP_ACTIVE", line
+            # The last heartbeat left before the kill: within the consumer time of it.
+            assert 0.0 < delays[node] <= CONSUMER_S + 0.02, delays
+    finally:
+        for process in (controller, drives):
+            if process is not None and process.poll() is None:
+                process.kill()
+                process.wait(5)
+        drives.stdin.close()
+        drives.stdout.close()
