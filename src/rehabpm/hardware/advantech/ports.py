@@ -49,7 +49,36 @@ def _check(offset: int, width: int, size: int, value: int | None = None) -> None
         raise CardError(f"I/O value {value:#x} does not fit in {width} bytes")
 
 
-class MemoryPorts:
+class _Widths:
+    """``PortIO``'s six methods on a subclass's ``_read(offset, width)`` and
+    ``_write(offset, width, value)``."""
+
+    def _read(self, offset: int, width: int) -> int:
+        raise NotImplementedError
+
+    def _write(self, offset: int, width: int, value: int) -> None:
+        raise NotImplementedError
+
+    def read8(self, offset: int) -> int:
+        return self._read(offset, 1)
+
+    def read16(self, offset: int) -> int:
+        return self._read(offset, 2)
+
+    def read32(self, offset: int) -> int:
+        return self._read(offset, 4)
+
+    def write8(self, offset: int, value: int) -> None:
+        self._write(offset, 1, value)
+
+    def write16(self, offset: int, value: int) -> None:
+        self._write(offset, 2, value)
+
+    def write32(self, offset: int, value: int) -> None:
+        self._write(offset, 4, value)
+
+
+class MemoryPorts(_Widths):
     """A window of ``size`` bytes in memory (little-endian), for the emulators and tests.
 
     Subclasses react to accesses by overriding :meth:`on_write` and :meth:`on_read`
@@ -76,26 +105,8 @@ class MemoryPorts:
         self.memory[offset : offset + width] = value.to_bytes(width, "little")
         self.on_write(offset, width)
 
-    def read8(self, offset: int) -> int:
-        return self._read(offset, 1)
 
-    def read16(self, offset: int) -> int:
-        return self._read(offset, 2)
-
-    def read32(self, offset: int) -> int:
-        return self._read(offset, 4)
-
-    def write8(self, offset: int, value: int) -> None:
-        self._write(offset, 1, value)
-
-    def write16(self, offset: int, value: int) -> None:
-        self._write(offset, 2, value)
-
-    def write32(self, offset: int, value: int) -> None:
-        self._write(offset, 4, value)
-
-
-class DevPortIO:
+class DevPortIO(_Widths):
     """The I/O ports ``base`` to ``base + size - 1`` through ``/dev/port`` (Linux, as root).
 
     ``os.pread``/``os.pwrite`` at ``base + offset`` of the given width: the kernel
@@ -145,24 +156,6 @@ class DevPortIO:
         done = os.pwrite(self._fd_open(), value.to_bytes(width, "little"), self.base + offset)
         if done != width:
             raise CardError(f"{self.path}: short write at port {self.base + offset:#x}")
-
-    def read8(self, offset: int) -> int:
-        return self._read(offset, 1)
-
-    def read16(self, offset: int) -> int:
-        return self._read(offset, 2)
-
-    def read32(self, offset: int) -> int:
-        return self._read(offset, 4)
-
-    def write8(self, offset: int, value: int) -> None:
-        self._write(offset, 1, value)
-
-    def write16(self, offset: int, value: int) -> None:
-        self._write(offset, 2, value)
-
-    def write32(self, offset: int, value: int) -> None:
-        self._write(offset, 4, value)
 
 
 @dataclass(frozen=True)
