@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_interaction.py --out out/bench/interaction.json
 	$(BIN)/python benchmarks/bench_dynamics.py
 	$(BIN)/python benchmarks/bench_controllers.py
+	$(BIN)/python benchmarks/bench_canopen.py
 
 clean:
 	rm -rf $(VENV) out runs .pytest_cache .hypothesis

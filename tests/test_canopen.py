@@ -164,12 +164,9 @@ def test_a_drive_refuses_enable_operation_without_shutdown_and_switch_on(bench: 
 def test_the_enable_sequence_reaches_operation_enabled_on_four_drives(bench: Bench) -> None:
     bench.backend.start()
     assert [d.node.nmt.state for d in bench.drives] == ["OPERATIONAL"] * 4
-    t0 = time.perf_counter()
-    bench.backend.enable()
-    elapsed_s = time.perf_counter() - t0
+    bench.backend.enable()  # its time: benchmarks/bench_canopen.py
     assert [d.state for d in bench.drives] == [State.OPERATION_ENABLED] * 4
     assert bench.backend.states() == [State.OPERATION_ENABLED] * 4
-    assert elapsed_s < 0.2
     # Still braked until the brake is released, then free with zero torque.
     assert all(m.brake_engaged for m in bench.motors)
     bench.backend.dio.write(brake_release=True)
@@ -207,17 +204,8 @@ def test_target_torque_and_position_actual_round_trip_at_sync(bench: Bench) -> N
     assert backend.encoder.read().tolist()[1] == (round(-0.5 * COUNTS_PER_RAD) - expected[1]) % (
         1 << 32
     )
-    # The cycle's SYNC round trip on the virtual bus, timed: the mean within the SYNC
-    # period, the worst of 200 within a few (this runs beside other tests' threads).
-    times_s = []
-    for _ in range(200):
-        t0 = time.perf_counter()
-        assert backend.sync()
-        times_s.append(time.perf_counter() - t0)
-    print(
-        f"SYNC round trip: mean {np.mean(times_s) * 1e3:.2f} ms, worst {max(times_s) * 1e3:.2f} ms"
-    )
-    assert np.mean(times_s) < SYNC_PERIOD_S and max(times_s) < 5 * SYNC_PERIOD_S
+    # Every drive answers a SYNC (its round trip's time: benchmarks/bench_canopen.py).
+    assert backend.sync()
     assert backend.dio.read().watchdog_ok and not backend.dio.read().emergency_stop
 
 
