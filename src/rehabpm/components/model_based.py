@@ -106,6 +106,7 @@ class _ModelBased(Component):
         self._force = [0.0] * 4
         self._load = [0.0] * 4
         self._zero = [0.0] * 4
+        self._v_ref, self._a_ref, self._r_next = [0.0] * 4, [0.0] * 4, [0.0] * 4
         return self.configure_law()
 
     def configure_law(self) -> bool:
@@ -161,9 +162,11 @@ class _ModelBased(Component):
         r1 = r if self._r1 is None else self._r1
         r2 = r1 if self._r2 is None else self._r2
         T = self._T
-        v_ref = [(3.0 * r[k] - 4.0 * r1[k] + r2[k]) / (2.0 * T) for k in range(4)]
-        a_ref = [(r[k] - 2.0 * r1[k] + r2[k]) / (T * T) for k in range(4)]
-        r_next = [3.0 * r[k] - 3.0 * r1[k] + r2[k] for k in range(4)]
+        v_ref, a_ref, r_next = self._v_ref, self._a_ref, self._r_next  # reused: no allocation
+        for k in range(4):
+            v_ref[k] = (3.0 * r[k] - 4.0 * r1[k] + r2[k]) / (2.0 * T)
+            a_ref[k] = (r[k] - 2.0 * r1[k] + r2[k]) / (T * T)
+            r_next[k] = 3.0 * r[k] - 3.0 * r1[k] + r2[k]
         self._r2, self._r1 = r1, r
         self.desired_speed = v_ref
         try:
@@ -301,23 +304,25 @@ class LinearAlgebraController(_ModelBased):
         self._k1 = p.k1**ratio
         self._k2 = p.k2**ratio
         self._a = [0.0] * 4
-        self._v_star = [0.0] * 4
+        # v*_n and v*_{n-1}: two buffers swapped each cycle (no allocation in the loop).
+        self._v_star, self._v_star_last = [0.0] * 4, [0.0] * 4
         return True
 
     def start_law(self) -> None:
-        self._v_star_last: list[float] | None = None
+        self._first = True
 
     def law(self, q, v, r, pose, v_ref, a_ref, r_next) -> list[float]:
         T, k1, k2 = self._T, self._k1, self._k2
-        v_star, a = self._v_star, self._a
-        last = self._v_star_last
+        v_star, last, a = self._v_star, self._v_star_last, self._a
+        first = self._first
         for k in range(4):
             v_star[k] = (r_next[k] - k1 * (r[k] - q[k]) - q[k]) / T
         for k in range(4):
-            previous = v[k] if last is None else last[k]
+            previous = v[k] if first else last[k]
             a[k] = (v_star[k] - k2 * (previous - v[k]) - v[k]) / T
-        self._v_star_last = list(v_star)
-        self.desired_speed = self._v_star_last
+        self._first = False
+        self._v_star, self._v_star_last = last, v_star  # this cycle's v* is next's previous
+        self.desired_speed = v_star
         return self.inverse_model(pose, v, a, v_star)
 
     @property
