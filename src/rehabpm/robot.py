@@ -158,6 +158,11 @@ class Drives:
         return 2.0 * math.pi * self.gear_ratio / self.screw_lead_m
 
     @property
+    def force_per_amp_n(self) -> np.ndarray:
+        """``eta G k_t``: force at each joint per ampere of motor current, N/A, ``(4,)``."""
+        return self.screw_efficiency * self.motor_rad_per_m * self.motor.torque_constant_nm_per_a
+
+    @property
     def reflected_inertia_kg(self) -> np.ndarray:
         """Rotor inertia seen at the prismatic joint, kg, ``(4,)``."""
         return self.motor.rotor_inertia_kg_m2 * self.motor_rad_per_m**2

@@ -59,8 +59,7 @@ class DriveModel:
         d, a = robot.drives, robot.amplifier
         m = d.motor
         G = [float(v) for v in d.motor_rad_per_m]
-        eta = [float(v) for v in d.screw_efficiency]
-        newton_per_amp = [eta[k] * G[k] * m.torque_constant_nm_per_a for k in range(4)]
+        newton_per_amp = [float(v) for v in d.force_per_amp_n]
         return cls(
             ohm_per_newton=tuple(m.terminal_resistance_ohm / n for n in newton_per_amp),
             emf_v_s_per_m=tuple(m.back_emf_v_s_per_rad * g for g in G),

@@ -153,7 +153,7 @@ class EnabledDrives:
 
 def joint_force_per_amp(drives: Drives) -> np.ndarray:
     """``eta G k_t``: force at each joint per ampere of motor current, N/A, ``(4,)``."""
-    return drives.screw_efficiency * drives.motor_rad_per_m * drives.motor.torque_constant_nm_per_a
+    return drives.force_per_amp_n
 
 
 @dataclass(frozen=True)
