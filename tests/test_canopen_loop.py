@@ -39,6 +39,8 @@ def test_movement_1_through_canopen_tracks_within_ten_percent_of_the_direct_twin
     )  # fmt: skip
     assert run.summary.status == direct.summary.status
     assert run.summary.safety.events == direct.summary.safety.events == ()
+    # Every cycle's torque command reached the drives before the twin advanced.
+    assert run.summary.attachments["canopen_emulation"]["late_periods"] == 0
     rms_can = np.asarray(run.summary.tracking.rms_error_m)
     rms_direct = np.asarray(direct.summary.tracking.rms_error_m)
     print(f"RMS error (mm), direct twin: {rms_direct * 1e3}; through CANopen: {rms_can * 1e3}")

@@ -381,6 +381,7 @@ def run_deployment(
         _close([a for a in attachments if a not in started])
         if drives is not None:
             drives.close()
+            attached["canopen_emulation"] = drives.report()
     summary = summarise(
         deployment, result, tracking, twin,
         safety=SafetySummary(
@@ -614,6 +615,11 @@ class _EmulatedCanopen:
 
     def before_period(self, twin: Twin, time_s: float) -> None:
         self.bench.before_period(twin, time_s)
+
+    def report(self) -> dict:
+        """For ``summary.json``: the periods whose torque commands reached the emulated
+        drives only after the bench stopped waiting (0 in a sound lockstep run)."""
+        return {"late_periods": self.bench.late_periods, "channel": self.bench.channel}
 
     def close(self) -> None:
         """The backend's safe stop on the bus, then what the drives did onto the twin."""
