@@ -352,7 +352,8 @@ class SampledRows:
     CubicSpline``, ``bc_type="clamped"``): position, velocity and acceleration
     are continuous. A velocity step becomes a ramp about ``smoothing_s / 2``
     long; a slow motion is barely changed (the lab's 7.85 s ellipse by at
-    most 0.05 mm of its 100 mm, ``tests/test_robot_5p.py``). ``smoothing_s = 0`` only splines the rows.
+    most 0.05 mm of its 100 mm, ``tests/test_robot_5p.py``). ``smoothing_s = 0``
+    only splines the rows.
 
     Time 0 is the first (held) row: row ``k`` of the file is at
     ``t = (k + hold) * period_s``, ``hold = round(smoothing_s / (2 period_s))``;
