@@ -337,8 +337,13 @@ def test_digital_outputs_set_the_wired_bits() -> None:
     dio.write(watchdog=True, brake_release=False)
     assert card.outputs() == 0x30
     assert dio.outputs() == DigitalOutputs(
-        brake_release=False, amplifier_enable=True, watchdog=True
+        brakes_released=(False,) * 4, amplifier_enable=True, watchdog=True
     )
+    dio.write(brake_release=(False, False, True, False))  # axis 2's brake alone
+    assert card.outputs() == 0x34
+    assert dio.outputs().brakes_released == (False, False, True, False)
+    with pytest.raises(CardError, match="3 flags, the card has 4 axes"):
+        dio.write(brake_release=(True, True, True))
     dio.close()
     assert card.outputs() == 0
 

@@ -287,7 +287,9 @@ def run_deployment(
                 raise DeploymentError(
                     f"{deployment.source}: [hardware] canopen: no card to emulate"
                 )
-            drives = _EmulatedCanopen(twin, hardware, activity_spec.period_s)
+            from rehabpm.twin.canopen_bench import CanopenOnTwin
+
+            drives = CanopenOnTwin(twin, hardware, activity_spec.period_s)
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
         if recorder_process is None:
@@ -579,56 +581,6 @@ def _both(first: Callable[[Twin, float], None], second: Callable[[Twin, float], 
         second(twin, time_s)
 
     return hook
-
-
-class _EmulatedCanopen:
-    """``[hardware] backend = "canopen"`` without a bus: emulated CiA 402 drives on a
-    virtual bus backed by the twin (``twin.canopen_bench``), and the backend
-    (``hardware.canopen.CanopenDrives``) whose adapters the components get as their
-    encoder, DAC and digital I/O. Started (NMT, SDO, PDO maps) here; enabled by the
-    actuator card's start; closed in the safe order after the run."""
-
-    def __init__(self, twin: Twin, settings, period_s: float) -> None:
-        from rehabpm.hardware.canopen.backend import CanopenDrives
-        from rehabpm.twin.canopen_bench import DriveBench
-
-        self.bench = DriveBench(twin, tuple(settings.node_ids))
-        try:
-            self.backend = CanopenDrives(
-                tuple(settings.node_ids), channel=self.bench.channel, interface="virtual",
-                # How long a cycle waits for the drives' answers: a lockstep period is not
-                # held to the wall clock, and a busy machine must not make it a fault.
-                sync_period_s=max(period_s, 0.05), heartbeat_s=settings.heartbeat_s,
-                # The drives judge the heartbeat on the wall clock, the loop may run slower.
-                consumer_timeout_s=max(3.0 * settings.heartbeat_s, 0.5),
-                per_mille_per_volt=self.bench.per_mille_per_volt,
-            )  # fmt: skip
-            self.bench.sent = self.backend.dac
-            self.backend.start()
-        except BaseException:
-            self.bench.close()
-            raise
-
-    def resources(self) -> dict:
-        b = self.backend
-        return {"encoder": b.encoder, "dac": b.dac, "dio": b.dio}
-
-    def before_period(self, twin: Twin, time_s: float) -> None:
-        self.bench.before_period(twin, time_s)
-
-    def report(self) -> dict:
-        """For ``summary.json``: the periods whose torque commands reached the emulated
-        drives only after the bench stopped waiting (0 in a sound lockstep run)."""
-        return {"late_periods": self.bench.late_periods, "channel": self.bench.channel}
-
-    def close(self) -> None:
-        """The backend's safe stop on the bus, then what the drives did onto the twin."""
-        try:
-            self.backend.close()
-        finally:
-            self.backend.stop_heartbeat()
-            self.bench.apply_to_twin()
-            self.bench.close()
 
 
 class _HookedPlant:

@@ -9,6 +9,7 @@ exactly right (counts, wrap-around, DAC codes) lives here once.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -22,6 +23,7 @@ __all__ = [
     "DigitalOutputs",
     "EncoderCounter",
     "IndexLatch",
+    "brake_flags",
     "dac_code_one",
     "dac_codes",
     "dac_codes_list",
@@ -51,11 +53,20 @@ class IndexLatch:
 
 @dataclass(frozen=True)
 class DigitalOutputs:
-    """The digital outputs the controller drives (every one safe when False)."""
+    """The digital outputs the controller drives (every one safe when False).
 
-    brake_release: bool = False
+    Attributes:
+        brakes_released: one flag per axis: that axis's brake is released.
+    """
+
+    brakes_released: tuple[bool, ...] = (False, False, False, False)
     amplifier_enable: bool = False
     watchdog: bool = False
+
+    @property
+    def brake_release(self) -> bool:
+        """Any brake is released (so not every axis is held)."""
+        return any(self.brakes_released)
 
 
 @dataclass(frozen=True)
@@ -112,11 +123,15 @@ class DigitalIO(Protocol):
     def write(
         self,
         *,
-        brake_release: bool | None = None,
+        brake_release: bool | Sequence[bool] | None = None,
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
-        """Set the given outputs; outputs not given keep their value."""
+        """Set the given outputs; outputs not given keep their value.
+
+        ``brake_release`` is one flag for every axis, or one per axis (homing and the
+        bring-up steps release one brake and hold the others); see :func:`brake_flags`.
+        """
         ...
 
     def read(self) -> DigitalInputs:
@@ -131,6 +146,22 @@ class DigitalIO(Protocol):
 # --------------------------------------------------------------------------- #
 # Arithmetic shared by simulated and real cards
 # --------------------------------------------------------------------------- #
+
+
+def brake_flags(brake_release: bool | Sequence[bool], n_axes: int) -> tuple[bool, ...]:
+    """``DigitalIO.write``'s ``brake_release`` as one released flag per axis.
+
+    Raises:
+        CardError: a sequence whose length is not ``n_axes``.
+    """
+    if isinstance(brake_release, bool | np.bool_):
+        return (bool(brake_release),) * n_axes
+    flags = tuple(bool(b) for b in brake_release)
+    if len(flags) != n_axes:
+        raise CardError(
+            f"digital outputs: brake_release has {len(flags)} flags, the card has {n_axes} axes"
+        )
+    return flags
 
 
 def wrap_counts(counts: np.ndarray, bits: int) -> np.ndarray:

@@ -21,11 +21,12 @@ import uuid
 import canopen
 import numpy as np
 
+from rehabpm.hardware.canopen.backend import CanopenDrives
 from rehabpm.hardware.canopen.emulator import EmulatedDrive
 from rehabpm.hardware.canopen.statemachine import State
 from rehabpm.twin.twin import Twin
 
-__all__ = ["RATED_TORQUE_NM", "DriveBench"]
+__all__ = ["RATED_TORQUE_NM", "CanopenOnTwin", "DriveBench"]
 
 RATED_TORQUE_NM = 1.0
 """0x6076 of the shipped EDS (1000 mN m): per mille of target torque are of this."""
@@ -110,7 +111,7 @@ class DriveBench:
         twin.dio.write(
             watchdog=not twin.dio.outputs().watchdog,
             amplifier_enable=enabled,
-            brake_release=not any(self.brakes),
+            brake_release=tuple(not b for b in self.brakes),
         )
         twin.dac.write(np.array(self._applied()))
 
@@ -118,3 +119,50 @@ class DriveBench:
         for drive in self.drives:
             drive.close()
         self.network.disconnect()
+
+
+class CanopenOnTwin:
+    """``[hardware] backend = "canopen"`` without a bus: emulated CiA 402 drives on a
+    virtual bus backed by the twin (``twin.canopen_bench``), and the backend
+    (``hardware.canopen.CanopenDrives``) whose adapters the components get as their
+    encoder, DAC and digital I/O. Started (NMT, SDO, PDO maps) here; enabled by the
+    actuator card's start; closed in the safe order after the run."""
+
+    def __init__(self, twin: Twin, settings, period_s: float) -> None:
+        self.bench = DriveBench(twin, tuple(settings.node_ids))
+        try:
+            self.backend = CanopenDrives(
+                tuple(settings.node_ids), channel=self.bench.channel, interface="virtual",
+                # How long a cycle waits for the drives' answers: a lockstep period is not
+                # held to the wall clock, and a busy machine must not make it a fault.
+                sync_period_s=max(period_s, 0.05), heartbeat_s=settings.heartbeat_s,
+                # The drives judge the heartbeat on the wall clock, the loop may run slower.
+                consumer_timeout_s=max(3.0 * settings.heartbeat_s, 0.5),
+                per_mille_per_volt=self.bench.per_mille_per_volt,
+            )  # fmt: skip
+            self.bench.sent = self.backend.dac
+            self.backend.start()
+        except BaseException:
+            self.bench.close()
+            raise
+
+    def resources(self) -> dict:
+        b = self.backend
+        return {"encoder": b.encoder, "dac": b.dac, "dio": b.dio}
+
+    def before_period(self, twin: Twin, time_s: float) -> None:
+        self.bench.before_period(twin, time_s)
+
+    def report(self) -> dict:
+        """For ``summary.json``: the periods whose torque commands reached the emulated
+        drives only after the bench stopped waiting (0 in a sound lockstep run)."""
+        return {"late_periods": self.bench.late_periods, "channel": self.bench.channel}
+
+    def close(self) -> None:
+        """The backend's safe stop on the bus, then what the drives did onto the twin."""
+        try:
+            self.backend.close()
+        finally:
+            self.backend.stop_heartbeat()
+            self.bench.apply_to_twin()
+            self.bench.close()

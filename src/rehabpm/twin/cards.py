@@ -12,6 +12,7 @@ counters' arithmetic against the joint positions is the twin's
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,6 +22,7 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
+    brake_flags,
     dac_codes_list,
 )
 from rehabpm.hardware.force import ForceSample, ForceStatus
@@ -55,8 +57,8 @@ class Board:
         self.delay_line = [[0.0] * N_AXES for _ in range(max(n_delay, 1))]
         self.delay_head = 0
         self.n_delay = n_delay
-        # Digital outputs as last written (all safe when False).
-        self.brake_release = False
+        # Digital outputs as last written (all safe when False); one brake per axis.
+        self.brake_release: tuple[bool, ...] = (False,) * N_AXES
         self.amplifier_enable = False
         self.watchdog = False
         self.emergency_stop = False
@@ -139,13 +141,13 @@ class SimulatedDigitalIO:
     def write(
         self,
         *,
-        brake_release: bool | None = None,
+        brake_release: bool | Sequence[bool] | None = None,
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
         board = self._twin._board
         if brake_release is not None:
-            board.brake_release = bool(brake_release)
+            board.brake_release = brake_flags(brake_release, N_AXES)
         if amplifier_enable is not None:
             board.amplifier_enable = bool(amplifier_enable)
         if watchdog is not None and bool(watchdog) != board.watchdog:
@@ -164,7 +166,7 @@ class SimulatedDigitalIO:
     def outputs(self) -> DigitalOutputs:
         board = self._twin._board
         return DigitalOutputs(
-            brake_release=board.brake_release,
+            brakes_released=board.brake_release,
             amplifier_enable=board.amplifier_enable,
             watchdog=board.watchdog,
         )

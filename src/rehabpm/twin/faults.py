@@ -33,6 +33,7 @@ class TwinFaults:
         self.ft_saturation_offset: list[float] | None = None
         self.ft_bias_drift_n_per_s = 0.0
         self.ft_drift_start_s = 0.0
+        self.relay_welded = False
 
     def freeze_encoder(self, axis: int) -> None:
         """Channel ``axis`` keeps reporting its present count (a cut encoder cable)."""
@@ -54,6 +55,17 @@ class TwinFaults:
         runaway = [None] * N_AXES if self.runaway_volts is None else list(self.runaway_volts)
         runaway[axis] = float(volts)
         self.runaway_volts = runaway
+
+    def weaken_brake(self, axis: int, fraction: float) -> None:
+        """Axis ``axis``'s brake holds only ``fraction`` of its rated force (a worn lining)."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"weaken_brake: fraction {fraction} is not within [0, 1]")
+        twin = self._twin
+        twin._holding_n[axis] = fraction * twin.robot.drives.brake_holding_force_n[axis]
+
+    def weld_watchdog_relay(self) -> None:
+        """The watchdog relay's contacts are welded: it no longer opens on a timeout."""
+        self.relay_welded = True
 
     def stick_dac(self, volts: float) -> None:
         """The analog card reads back ``volts`` on every channel (a failed output stage)."""

@@ -67,6 +67,9 @@ _NOTHING_FROZEN = [None] * N_AXES
 STICK_SPEED_M_S = 1e-4
 """A slipping brake locks again once its joint is slower than this."""
 
+_ALL_HELD = (False,) * N_AXES
+"""No brake released: what the brakes do without relay or power."""
+
 
 @dataclass(frozen=True)
 class TwinOptions:
@@ -245,6 +248,8 @@ class Twin:
         self._lock_forces_n = [0.0] * N_AXES  # filled by the slip check, every step
         self._relock_armed = np.zeros(N_AXES, dtype=bool)
         self._any_engaged = True
+        self._brakes_applied = _ALL_HELD
+        self._holding_n = list(self._loop.holding_n)  # a fault may weaken a brake
         self._n_locked = 0
         self._last_duration = (math.nan, 0)
         self._board = Board(
@@ -301,6 +306,8 @@ class Twin:
             self._friction_n = p.default_frictionloss.copy()
         self._engaged[:] = True
         self._any_engaged = True
+        self._brakes_applied = _ALL_HELD
+        self._holding_n = list(self._loop.holding_n)
         self._locked[:] = False
         self._n_locked = 0
         q = p.q().copy()
@@ -330,7 +337,11 @@ class Twin:
             ft_sum = self._ft_sum
         drive_off = False
         for _ in range(n):
-            if board.relay_ok and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s:
+            if (
+                board.relay_ok
+                and d.time - board.last_watchdog_change_s > c.watchdog_timeout_s
+                and not self.faults.relay_welded
+            ):
                 board.relay_ok = False
             enabled = board.relay_ok and board.amplifier_enable and self.faults.powered
             runaway = self.faults.runaway_volts if enabled else None
@@ -375,7 +386,7 @@ class Twin:
                 for i in range(6):
                     ft_sum[i] += sensordata[ft_slots[i]]
                 self._ft_steps += 1
-            self._update_brakes(board.relay_ok and board.brake_release and self.faults.powered)
+            self._update_brakes(board.relay_ok and self.faults.powered)
         self._latch_index(q_before, self._q_list())
 
     def _steps_of(self, duration_s: float) -> int:
@@ -422,38 +433,44 @@ class Twin:
     def _friction_n_now(self, axis: int, value: float) -> None:
         self._physics.model.dof_frictionloss[self._loop.dofs[axis]] = value
 
-    def _update_brakes(self, release: bool) -> None:
+    def _update_brakes(self, enabled: bool) -> None:
+        """Each axis's brake as the board says (all engaged without relay and power):
+        a brake that engages grips and its joint slips until it stops; an engaged
+        brake slips again when the force on it exceeds its holding force."""
         c = self._loop
-        if release:
-            if self._any_engaged:
-                for k in range(N_AXES):
-                    if self._locked[k]:
-                        self._unlock(k)
-                    self._friction_n_now(k, self._friction_n[k])
-                self._engaged[:] = False
-                self._any_engaged = False
-            return
-        if not self._any_engaged:
-            # Just engaged: the brakes grip; each slips until its joint stops.
-            self._engaged[:] = True
-            self._any_engaged = True
-            self._relock_armed[:] = True
+        wanted = self._board.brake_release if enabled else _ALL_HELD
+        if wanted != self._brakes_applied:
+            self._brakes_applied = wanted
             for k in range(N_AXES):
-                self._friction_n_now(k, self._friction_n[k] + c.holding_n[k])
+                if wanted[k]:
+                    if self._engaged[k]:
+                        if self._locked[k]:
+                            self._unlock(k)
+                        self._friction_n_now(k, self._friction_n[k])
+                        self._engaged[k] = False
+                elif not self._engaged[k]:
+                    # Just engaged: the brake grips; it slips until its joint stops.
+                    self._engaged[k] = True
+                    self._relock_armed[k] = True
+                    self._friction_n_now(k, self._friction_n[k] + self._holding_n[k])
+            self._any_engaged = not all(wanted)
+        if not self._any_engaged:
+            return
         if self._n_locked:
             forces = self._physics.lock_forces(self._locked, out=self._lock_forces_n)
             for k in range(N_AXES):
                 if not self._locked[k]:
                     continue
                 force = forces[k]
-                if force > c.holding_n[k] or force < -c.holding_n[k]:
+                holding = self._holding_n[k]
+                if force > holding or force < -holding:
                     self._unlock(k)
                     self._relock_armed[k] = False  # until the joint has moved
-                    self._friction_n_now(k, self._friction_n[k] + c.holding_n[k])
+                    self._friction_n_now(k, self._friction_n[k] + holding)
         if self._n_locked < N_AXES:
             d = self._physics.data
             for k in range(N_AXES):
-                if self._locked[k]:
+                if self._locked[k] or not self._engaged[k]:
                     continue
                 v = d.qvel[c.dofs[k]]
                 if v >= STICK_SPEED_M_S or v <= -STICK_SPEED_M_S:
@@ -663,8 +680,8 @@ class Twin:
             passive=passive,
             motor_current_a=np.array(self._current),
             actuator_force_n=force,
-            brakes_engaged=np.full(
-                N_AXES, not (self._board.relay_ok and self._board.brake_release)
+            brakes_engaged=np.array(
+                [not (self._board.relay_ok and r) for r in self._board.brake_release]
             ),
             brakes_locked=self._locked.copy(),
             amplifier_enabled=bool(self._board.relay_ok and self._board.amplifier_enable),

@@ -3,6 +3,7 @@ digital I/O behind :class:`~rehabpm.hardware.cards.DigitalIO`."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,7 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
+    brake_flags,
     wrap_count_one,
 )
 
@@ -122,14 +124,15 @@ class Pci1784Counter:
 class Pci1784Wiring:
     """Which bits of the PCI-1784's digital I/O carry what: this project's wiring assumption.
 
-    Only the brake release on outputs 0-3 is the lab's (HARDWARE.md); the rest is
+    Only the brake release on outputs 0-3 (axis k on bit k) is the lab's (HARDWARE.md);
+    the rest is
     assumed and must be checked against the robot's cabinet. Inputs are numbered
     as bits of the byte at 0x30 (the card's inputs are bits 4-7). Every input
     reads 1 while its circuit is closed, so a broken wire reads as a stop (and as
     the watchdog relay open).
 
     Attributes:
-        brake_release_mask: outputs set together to release the brakes (the lab: 0-3).
+        brake_release_bits: the output releasing each axis's brake (the lab: 0-3).
         amplifier_enable_bit: output enabling the amplifiers (assumed 4).
         watchdog_bit: output toggled for the watchdog relay (assumed 5).
         emergency_stop_bit: input, 1 while the emergency-stop circuit is closed (assumed 4).
@@ -138,7 +141,7 @@ class Pci1784Wiring:
             (assumed 6); ``None``: no patient button (never pressed).
     """
 
-    brake_release_mask: int = 0x0F
+    brake_release_bits: tuple[int, ...] = (0, 1, 2, 3)
     amplifier_enable_bit: int = 4
     watchdog_bit: int = 5
     emergency_stop_bit: int = 4
@@ -146,11 +149,12 @@ class Pci1784Wiring:
     patient_stop_bit: int | None = 6
 
     def __post_init__(self) -> None:
-        outputs = [self.amplifier_enable_bit, self.watchdog_bit]
-        if not 0 < self.brake_release_mask <= 0xFF or any(not 0 <= b < 8 for b in outputs):
+        outputs = [*self.brake_release_bits, self.amplifier_enable_bit, self.watchdog_bit]
+        if len(self.brake_release_bits) != 4:
+            raise CardError(f"PCI-1784 wiring {self}: one brake output per axis (4)")
+        if any(not 0 <= b < 8 for b in outputs):
             raise CardError(f"PCI-1784 wiring {self}: outputs are bits 0-7")
-        masks = [self.brake_release_mask, 1 << outputs[0], 1 << outputs[1]]
-        if sum(masks) != masks[0] | masks[1] | masks[2]:
+        if len(set(outputs)) != len(outputs):
             raise CardError(f"PCI-1784 wiring {self}: two outputs share a bit")
         inputs = [self.emergency_stop_bit, self.watchdog_ok_bit]
         inputs += [] if self.patient_stop_bit is None else [self.patient_stop_bit]
@@ -172,7 +176,9 @@ class Pci1784DigitalIO:
 
     def _write_outputs(self) -> None:
         w, out = self.wiring, self._outputs
-        byte = w.brake_release_mask if out.brake_release else 0
+        byte = 0
+        for bit, released in zip(w.brake_release_bits, out.brakes_released, strict=True):
+            byte |= (1 << bit) if released else 0
         byte |= (1 << w.amplifier_enable_bit) if out.amplifier_enable else 0
         byte |= (1 << w.watchdog_bit) if out.watchdog else 0
         self._ports.write8(PCI1784_DO, byte)
@@ -180,13 +186,16 @@ class Pci1784DigitalIO:
     def write(
         self,
         *,
-        brake_release: bool | None = None,
+        brake_release: bool | Sequence[bool] | None = None,
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
         old = self._outputs
+        brakes = old.brakes_released
+        if brake_release is not None:
+            brakes = brake_flags(brake_release, len(self.wiring.brake_release_bits))
         self._outputs = DigitalOutputs(
-            brake_release=old.brake_release if brake_release is None else bool(brake_release),
+            brakes_released=brakes,
             amplifier_enable=(
                 old.amplifier_enable if amplifier_enable is None else bool(amplifier_enable)
             ),

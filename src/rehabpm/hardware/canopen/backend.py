@@ -43,7 +43,13 @@ from rehabpm.hardware.canopen.statemachine import (
     State,
     state_from_statusword,
 )
-from rehabpm.hardware.cards import CardError, DigitalInputs, DigitalOutputs, IndexLatch
+from rehabpm.hardware.cards import (
+    CardError,
+    DigitalInputs,
+    DigitalOutputs,
+    IndexLatch,
+    brake_flags,
+)
 
 __all__ = ["CanopenDrives", "DriveError"]
 
@@ -136,7 +142,7 @@ class CanopenDrives:
         self._heartbeat: canopen.network.PeriodicMessageTask | None = None
         self._controlword = CW_DISABLE_VOLTAGE
         self._target = [0] * len(self.drives)
-        self._brake_released = False
+        self._brake_released = [False] * len(self.drives)
         self._amplifier_enabled = False
         self._watchdog = False
         self._offset = [0] * len(self.drives)
@@ -230,7 +236,7 @@ class CanopenDrives:
         """Torque off and the brakes on, then shutdown (the power stages off)."""
         self._amplifier_enabled = False
         self._target = [0] * len(self.drives)
-        self._brake_released = False
+        self._brake_released = [False] * len(self.drives)
         self._send_rpdos()
         self._command_all(CW_SHUTDOWN, None)
 
@@ -267,7 +273,7 @@ class CanopenDrives:
             self._target = [0] * len(self.drives)
             for drive in self.drives:
                 drive.node.sdo[0x60FE][1].raw = BRAKE_SET
-            self._brake_released = False
+            self._brake_released = [False] * len(self.drives)
             self._command_all(CW_SHUTDOWN, None)
             self._command_all(CW_DISABLE_VOLTAGE, None)
             self._amplifier_enabled = False
@@ -296,11 +302,12 @@ class CanopenDrives:
         return ok
 
     def _send_rpdos(self) -> None:
-        outputs = 0 if self._brake_released else BRAKE_SET
-        for drive, target in zip(self.drives, self._target, strict=True):
+        for drive, target, released in zip(
+            self.drives, self._target, self._brake_released, strict=True
+        ):
             drive.cw_var.raw = self._controlword
             drive.torque_var.raw = target
-            drive.outputs_var.raw = outputs
+            drive.outputs_var.raw = 0 if released else BRAKE_SET
             drive.node.rpdo[1].transmit()
 
     def states(self) -> list[State | None]:
@@ -383,7 +390,7 @@ class _DigitalIO:
     def write(
         self,
         *,
-        brake_release: bool | None = None,
+        brake_release: bool | Sequence[bool] | None = None,
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
@@ -396,7 +403,7 @@ class _DigitalIO:
             else:
                 d.disable()
         if brake_release is not None:
-            d._brake_released = bool(brake_release)
+            d._brake_released = list(brake_flags(brake_release, len(d.drives)))
             d._send_rpdos()
 
     def read(self) -> DigitalInputs:
@@ -409,7 +416,7 @@ class _DigitalIO:
     def outputs(self) -> DigitalOutputs:
         d = self._drives
         return DigitalOutputs(
-            brake_release=d._brake_released,
+            brakes_released=tuple(d._brake_released),
             amplifier_enable=d._amplifier_enabled,
             watchdog=d._watchdog,
         )
