@@ -55,6 +55,8 @@ class DriveBench:
         self.sent: object = None
         """The backend's DAC adapter (its ``read_back``: the commands sent); set by the runner."""
         self._truth = np.zeros(12)
+        self._sampled_at = float("nan")
+        self._counts = [0] * 4
         # The watchdog relay closes on a toggle with the amplifiers off: the drives' side
         # of the cabinet is live before the controller enables them.
         twin.dio.write(amplifier_enable=False, watchdog=True)
@@ -72,13 +74,22 @@ class DriveBench:
             for k, node_id in enumerate(node_ids)
         ]  # fmt: skip
 
+    def _sample(self) -> None:
+        # Every drive answers each SYNC from the same instant of the twin: read it once.
+        now = self.twin.time_s
+        if now != self._sampled_at:
+            self._sampled_at = now
+            self._counts = self.twin.encoder.read().tolist()
+            self.twin.actuated_truth(self._truth)
+
     def _angle(self, axis: int) -> float:
-        counts = int(self.twin.encoder.read()[axis])
+        self._sample()
+        counts = self._counts[axis]
         signed = counts - (1 << 32) if counts >= 1 << 31 else counts
         return signed / self.counts_per_rad
 
     def _speed(self, axis: int) -> float:
-        self.twin.actuated_truth(self._truth)
+        self._sample()
         return float(self._truth[4 + axis]) * self.rad_per_m[axis]
 
     def _apply(self, axis: int, torque_nm: float, brake_engaged: bool) -> None:

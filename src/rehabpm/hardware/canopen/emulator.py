@@ -36,6 +36,13 @@ __all__ = ["EmulatedDrive"]
 _NMT_START = 0x01
 _SYNC_ID = 0x80
 _BRAKE_BIT = 0x1
+_PACK = {
+    0x6041: struct.Struct("<H"),  # statusword
+    0x6064: struct.Struct("<i"),  # position actual, counts
+    0x606C: struct.Struct("<i"),  # velocity actual, counts/s
+    0x6077: struct.Struct("<h"),  # torque actual, per mille
+    0x6061: struct.Struct("<b"),  # modes of operation display
+}
 
 
 class EmulatedDrive:
@@ -71,6 +78,8 @@ class EmulatedDrive:
         self._apply = apply
         self._counts_per_rad = counts_per_rad
         self._lock = threading.RLock()
+        self._od_vars: dict[tuple[int, int], object] = {}
+        self._tpdo_layouts: list[tuple[int, list[tuple[int, int, int]]]] = []
         self._command: tuple[float, bool] | None = None
         self._heartbeat_producer: int | None = None
         self._heartbeat_timeout_s = 0.0
@@ -115,7 +124,17 @@ class EmulatedDrive:
         self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
 
     def _value(self, index: int, subindex: int = 0) -> int:
-        return self.node.sdo[index].raw if subindex == 0 else self.node.sdo[index][subindex].raw
+        """The object's value as stored (or its default): the drive's own memory, read
+        without the SDO layer (this runs on every SYNC and PDO)."""
+        data = self.node.data_store.get(index, {}).get(subindex)
+        od = self._od_vars.get((index, subindex))
+        if od is None:
+            obj = self.node.object_dictionary[index]
+            od = obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
+            self._od_vars[(index, subindex)] = od
+        if data is None:
+            return od.default if od.default is not None else 0
+        return od.decode_raw(data)
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         command, target = data[0], data[1]
@@ -124,15 +143,29 @@ class EmulatedDrive:
             with self._lock:
                 self.node.tpdo.read(from_od=False)
                 self.node.rpdo.read(from_od=False)
+                self._tpdo_layouts = [
+                    (pdo_map.cob_id, [(v.index, v.subindex, v.length // 8) for v in pdo_map.map
+                                      if v.length])
+                    for pdo_map in self.node.tpdo.map.values() if pdo_map.enabled
+                ]  # fmt: skip
                 for pdo_map in self.node.rpdo.map.values():
                     if pdo_map.enabled and pdo_map.cob_id not in self._rpdo_subscribed:
                         pdo_map.add_callback(self._on_rpdo)
                         self._rpdo_subscribed.add(pdo_map.cob_id)
 
     def _on_rpdo(self, pdo_map: canopen.pdo.PdoMap) -> None:
-        for var in pdo_map.map:
-            if var.length:
-                self.node.set_data(var.index, var.subindex, var.get_data())
+        # What the write callbacks would do for each variable, done once for the whole
+        # PDO: store the values, act on the controlword, then command the motor once.
+        with self._lock:
+            for var in pdo_map.map:
+                if not var.length:
+                    continue
+                data = bytes(var.get_data())
+                self._store(var.index, var.subindex, data)
+                if var.index == 0x6040:
+                    self.machine.on_controlword(struct.unpack("<H", data)[0])
+                    self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
+            self._command_motor()
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt.state != "OPERATIONAL":
@@ -140,23 +173,24 @@ class EmulatedDrive:
         with self._lock:
             position = round(self._angle() * self._counts_per_rad)
             velocity = round(self._speed() * self._counts_per_rad)
-            torque = self._torque_per_mille()
             values = {
                 0x6041: self.machine.statusword,
                 0x6064: position,
                 0x606C: velocity,
-                0x6077: torque,
+                0x6077: self._torque_per_mille(),
                 0x6061: self._value(0x6060),
             }
             for index, value in values.items():
-                self._store(index, 0, self.node.object_dictionary[index].encode_raw(value))
-            for pdo_map in self.node.tpdo.map.values():
-                if not pdo_map.enabled:
-                    continue
-                for var in pdo_map.map:
-                    if var.length and var.index in values:
-                        var.raw = values[var.index]
-                pdo_map.transmit()
+                self._store(index, 0, _PACK[index].pack(value))
+            # Each TPDO's bytes packed here, from the layout read at NMT start (the
+            # library's per-variable setters cost more than the rest of the cycle).
+            for cob_id, layout in self._tpdo_layouts:
+                payload = b"".join(
+                    _PACK[index].pack(values[index]) if index in values
+                    else self.node.data_store.get(index, {}).get(subindex, bytes(size))
+                    for index, subindex, size in layout
+                )  # fmt: skip
+                self._network.send_message(cob_id, payload)
 
     # ------------------------------------------------------------------ heartbeat
 
