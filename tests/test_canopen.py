@@ -46,6 +46,12 @@ class Motor:
     brake_engaged: bool = True
     brake_engaged_at_s: float | None = None  # time.time() of the last engaging
     commands: list[tuple[float, bool]] = field(default_factory=list)
+    index_count: int | None = None  # the position at the last index pulse since arming
+    armed: int = 0  # how often the drive armed its touch probe
+
+    def arm(self) -> None:
+        self.index_count = None
+        self.armed += 1
 
     def apply(self, torque_nm: float, brake_engaged: bool) -> None:
         if brake_engaged and not self.brake_engaged:
@@ -87,6 +93,8 @@ def bench() -> Iterator[Bench]:
             motor_speed_rad_s=lambda m=m: m.speed_rad_s,
             apply=m.apply,
             counts_per_rad=COUNTS_PER_RAD,
+            index_latch=lambda m=m: m.index_count,
+            arm_index=m.arm,
         )
         for node_id, m in zip(NODE_IDS, motors, strict=True)
     ]
@@ -289,3 +297,26 @@ def test_the_backend_connects_its_own_bus_by_channel_and_closes_it() -> None:
         drive_net.disconnect()
     assert backend.network.bus is None  # it owned the network: disconnected
     assert drive.state is State.SWITCH_ON_DISABLED and motor.brake_engaged
+
+
+def test_the_touch_probe_latches_the_index_pulse_as_the_counter_card_does(bench: Bench) -> None:
+    b = bench.backend
+    b.start()
+    assert [m.armed for m in bench.motors] == [1] * 4  # start arms every drive's probe
+    b.encoder.read()
+    latch = b.encoder.read_index()
+    assert not latch.seen.any() and not latch.counts.any()
+    bench.motors[2].index_count = -1234  # axis 2's index pulse, at -1234 counts
+    b.encoder.read()  # the drive looks at its probe on the SYNC
+    latch = b.encoder.read_index()
+    assert latch.seen.tolist() == [False, False, True, False]
+    assert int(latch.counts[2]) == 2**32 - 1234  # as a 32-bit counter reports it
+    # A preset moves the latched value with the counts, as on the counter card.
+    counts = b.encoder.read().astype(np.int64)
+    b.encoder.preset(counts + np.array([0, 0, 5000, 0]))
+    assert int(b.encoder.read_index().counts[2]) == 5000 - 1234
+    b.encoder.clear_index()  # re-arms: the latch is forgotten until the next pulse
+    assert [m.armed for m in bench.motors] == [2] * 4
+    b.encoder.read()
+    assert not b.encoder.read_index().seen.any()
+    b.close()

@@ -70,6 +70,8 @@ class DriveBench:
                 motor_speed_rad_s=lambda k=k: self._speed(k),
                 apply=lambda torque, brake, k=k: self._apply(k, torque, brake),
                 counts_per_rad=self.counts_per_rad,
+                index_latch=lambda k=k: self._index(k),
+                arm_index=lambda k=k: self.twin.encoder.clear_index(axes=(k,)),
             )
             for k, node_id in enumerate(node_ids)
         ]  # fmt: skip
@@ -87,6 +89,13 @@ class DriveBench:
         counts = self._counts[axis]
         signed = counts - (1 << 32) if counts >= 1 << 31 else counts
         return signed / self.counts_per_rad
+
+    def _index(self, axis: int) -> int | None:
+        latch = self.twin.encoder.read_index()
+        if not latch.seen[axis]:
+            return None
+        counts = int(latch.counts[axis])
+        return counts - (1 << 32) if counts >= 1 << 31 else counts
 
     def _speed(self, axis: int) -> float:
         self._sample()

@@ -86,9 +86,12 @@ class SimulatedEncoder:
         board = self._twin._board
         return IndexLatch(seen=board.index_seen.copy(), counts=board.index_counts.copy())
 
-    def clear_index(self) -> None:
-        self._twin._board.index_seen[:] = False
-        self._twin._board.index_counts[:] = 0
+    def clear_index(self, axes: Sequence[int] | None = None) -> None:
+        """Forget the latched pulses (of ``axes`` only, for an emulated drive's probe)."""
+        board = self._twin._board
+        chosen = slice(None) if axes is None else list(axes)
+        board.index_seen[chosen] = False
+        board.index_counts[chosen] = 0
 
 
 class SimulatedDac:

@@ -7,7 +7,9 @@ three cards it already knows, so its components are unchanged:
 * :attr:`CanopenDrives.encoder` (``EncoderCounter``): each drive's position actual
   (0x6064, counts), as a 32-bit up/down counter with a preset offset. Reading it sends
   the cycle's SYNC and waits for the drives' TPDOs, so the positions are sampled when
-  the controller asks, as the counter card's are. It has no index latch.
+  the controller asks, as the counter card's are. Its index latch is each drive's touch
+  probe 1 armed on the encoder's index pulse (0x60B8-0x60BA), read by SDO: for homing
+  and the bring-up, not for the cycle.
 * :attr:`CanopenDrives.dac` (``AnalogOutput``): volts become the target torque (0x6071,
   per mille of the motor's rated torque) at ``per_mille_per_volt`` (default 100: +-10 V
   is +-rated torque, as an analog torque-mode amplifier takes it), rounded to a per mille
@@ -40,6 +42,8 @@ from rehabpm.hardware.canopen.statemachine import (
     CW_ENABLE_OPERATION,
     CW_SHUTDOWN,
     CW_SWITCH_ON,
+    TOUCH_PROBE_INDEX,
+    TS_POSITIVE_STORED,
     State,
     state_from_statusword,
 )
@@ -169,6 +173,7 @@ class CanopenDrives:
             sdo[0x6060].raw = CYCLIC_SYNCHRONOUS_TORQUE
             sdo[0x1017].raw = heartbeat_ms
             sdo[0x1016][1].raw = (self.controller_node_id << 16) | consumer_ms
+            sdo[0x60B8].raw = TOUCH_PROBE_INDEX
             self._configure_pdos(drive)
         self.network.nmt.send_command(0x01)  # all nodes to operational
         for drive in self.drives:  # NMT has no answer: the drives' heartbeats tell
@@ -345,11 +350,20 @@ class _Encoder:
         d._offset = [int(c) - x.position for c, x in zip(values.tolist(), d.drives, strict=True)]
 
     def read_index(self) -> IndexLatch:
-        n = len(self._drives.drives)
-        return IndexLatch(seen=np.zeros(n, dtype=bool), counts=np.zeros(n, dtype=np.uint32))
+        """Each drive's touch probe 1 (0x60B9 bit 1, 0x60BA), by SDO, as counter values."""
+        d = self._drives
+        seen, counts = [], []
+        for drive, offset in zip(d.drives, d._offset, strict=True):
+            latched = bool(drive.node.sdo[0x60B9].raw & TS_POSITIVE_STORED)
+            seen.append(latched)
+            counts.append((drive.node.sdo[0x60BA].raw + offset) % (1 << 32) if latched else 0)
+        return IndexLatch(seen=np.array(seen), counts=np.array(counts, dtype=np.uint32))
 
     def clear_index(self) -> None:
-        pass
+        """Re-arm every drive's touch probe (disable, then enable it: the latch is cleared)."""
+        for drive in self._drives.drives:
+            drive.node.sdo[0x60B8].raw = 0
+            drive.node.sdo[0x60B8].raw = TOUCH_PROBE_INDEX
 
 
 class _TorqueOutput:

@@ -14,6 +14,12 @@ released (0x60FE:01 bit 0 clear); in any other state it commands 0 N m and the b
 When the consumer heartbeat (0x1016:01) of the controller is not received for its time,
 it acts as 0x6007 says (quick stop by default) and so commands 0 N m and the brake.
 
+Its touch probe 1 (0x60B8-0x60BA) latches the encoder's index pulse, when the motor
+behind it has one (``index_latch``): armed by writing 0x60B8 with "enable", "trigger on
+the encoder's zero impulse" and "sample on the positive edge", it reports in 0x60B9 bit 1
+that a pulse was latched and in 0x60BA the position at that pulse, checked on each SYNC
+(the last pulse in continuous mode, 0x60B8 bit 1; else the first after arming).
+
 Callbacks run on the drive network's receive thread and the heartbeat monitor's thread;
 one lock serialises them.
 """
@@ -29,9 +35,21 @@ from collections.abc import Callable
 import canopen
 
 from rehabpm.hardware.canopen import EDS_PATH
-from rehabpm.hardware.canopen.statemachine import AbortOption, Cia402StateMachine, State
+from rehabpm.hardware.canopen.statemachine import (
+    TP_CONTINUOUS,
+    TP_ENABLE,
+    TP_POSITIVE_EDGE,
+    TP_TRIGGER_INDEX,
+    TP_TRIGGER_MASK,
+    TS_ENABLED,
+    TS_POSITIVE_STORED,
+    AbortOption,
+    Cia402StateMachine,
+    State,
+)
 
 __all__ = ["EmulatedDrive"]
+
 
 _NMT_START = 0x01
 _SYNC_ID = 0x80
@@ -56,6 +74,9 @@ class EmulatedDrive:
         apply: takes the torque to produce, N m, and whether the brake is engaged;
             called whenever either changes.
         counts_per_rad: encoder counts per motor radian (0x6064 = round(angle * this)).
+        index_latch: the position (0x6064's counts) at the motor encoder's last index
+            pulse since ``arm_index`` was called, or None; none given: no index pulse.
+        arm_index: forgets the latched pulse (called when the touch probe is armed).
         monitor_period_s: the longest the heartbeat monitor sleeps (it wakes at the
             consumer time's deadline when that is sooner).
     """
@@ -69,6 +90,8 @@ class EmulatedDrive:
         motor_speed_rad_s: Callable[[], float],
         apply: Callable[[float, bool], None],
         counts_per_rad: float,
+        index_latch: Callable[[], int | None] | None = None,
+        arm_index: Callable[[], None] | None = None,
         monitor_period_s: float = 0.005,
     ) -> None:
         self.node = canopen.LocalNode(node_id, str(EDS_PATH))
@@ -77,6 +100,10 @@ class EmulatedDrive:
         self._speed = motor_speed_rad_s
         self._apply = apply
         self._counts_per_rad = counts_per_rad
+        self._index_latch = index_latch
+        self._arm_index = arm_index
+        self._probe_armed = False
+        self._probe_continuous = False
         self._lock = threading.RLock()
         self._od_vars: dict[tuple[int, int], object] = {}
         self._tpdo_layouts: list[tuple[int, list[tuple[int, int, int]]]] = []
@@ -115,6 +142,8 @@ class EmulatedDrive:
                 (entry,) = struct.unpack("<I", data)
                 producer, time_ms = (entry >> 16) & 0x7F, entry & 0xFFFF
                 self._set_consumer(producer, time_ms)
+            elif index == 0x60B8:
+                self._set_touch_probe(struct.unpack("<H", data)[0])
         if index in (0x6040, 0x6071, 0x60FE):
             # The LocalNode stores the value only after its callbacks: the command is
             # computed from the incoming bytes.
@@ -165,12 +194,16 @@ class EmulatedDrive:
                 if var.index == 0x6040:
                     self.machine.on_controlword(struct.unpack("<H", data)[0])
                     self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
+                elif var.index == 0x60B8:
+                    self._set_touch_probe(struct.unpack("<H", data)[0])
             self._command_motor()
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt.state != "OPERATIONAL":
             return
         with self._lock:
+            if self._probe_armed:
+                self._check_touch_probe()
             position = round(self._angle() * self._counts_per_rad)
             velocity = round(self._speed() * self._counts_per_rad)
             values = {
@@ -191,6 +224,30 @@ class EmulatedDrive:
                     for index, subindex, size in layout
                 )  # fmt: skip
                 self._network.send_message(cob_id, payload)
+
+    # ------------------------------------------------------------------ touch probe
+
+    def _set_touch_probe(self, function: int) -> None:
+        armed = (
+            function & TP_ENABLE
+            and function & TP_TRIGGER_MASK == TP_TRIGGER_INDEX
+            and function & TP_POSITIVE_EDGE
+        )
+        self._probe_armed = bool(armed) and self._index_latch is not None
+        self._probe_continuous = bool(function & TP_CONTINUOUS)
+        self._store(0x60BA, 0, struct.pack("<i", 0))
+        self._store(0x60B9, 0, struct.pack("<H", TS_ENABLED if self._probe_armed else 0))
+        if self._probe_armed and self._arm_index is not None:
+            self._arm_index()
+
+    def _check_touch_probe(self) -> None:
+        status = self._value(0x60B9)
+        if status & TS_POSITIVE_STORED and not self._probe_continuous:
+            return
+        count = self._index_latch()
+        if count is not None:
+            self._store(0x60BA, 0, struct.pack("<i", count))
+            self._store(0x60B9, 0, struct.pack("<H", TS_ENABLED | TS_POSITIVE_STORED))
 
     # ------------------------------------------------------------------ heartbeat
 

@@ -24,6 +24,14 @@ __all__ = [
     "CW_QUICK_STOP",
     "CW_SHUTDOWN",
     "CW_SWITCH_ON",
+    "TOUCH_PROBE_INDEX",
+    "TP_CONTINUOUS",
+    "TP_ENABLE",
+    "TP_POSITIVE_EDGE",
+    "TP_TRIGGER_INDEX",
+    "TP_TRIGGER_MASK",
+    "TS_ENABLED",
+    "TS_POSITIVE_STORED",
     "AbortOption",
     "Cia402StateMachine",
     "Command",
@@ -46,6 +54,21 @@ SW_REMOTE = 0x0200
 
 SW_FOLLOWING_ERROR = 0x2000
 """Statusword bit 13: a following error tripped the fault (mode-specific bit)."""
+
+
+# 0x60B8 touch probe function (CiA 402), probe 1.
+TP_ENABLE = 0x0001
+TP_CONTINUOUS = 0x0002
+"""Latch every pulse (else only the first after arming)."""
+TP_TRIGGER_MASK = 0x000C
+TP_TRIGGER_INDEX = 0x0004
+"""Bits 2-3 = 01: trigger on the encoder's zero impulse (the index pulse)."""
+TP_POSITIVE_EDGE = 0x0010
+TOUCH_PROBE_INDEX = TP_ENABLE | TP_CONTINUOUS | TP_TRIGGER_INDEX | TP_POSITIVE_EDGE
+"""Probe 1 latching every index pulse: what the controller's backend arms."""
+# 0x60B9 touch probe status, probe 1.
+TS_ENABLED = 0x0001
+TS_POSITIVE_STORED = 0x0002
 
 
 class State(enum.Enum):
