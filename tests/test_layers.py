@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("twin, recording, run records", frozenset({"twin", "recording", "summary"})),
     ("bridges", frozenset({"ros2", "distributed"})),
     ("runner", frozenset({"run"})),
-    ("applications", frozenset({"launch", "experiments", "exercises"})),
+    ("applications", frozenset({"launch", "experiments", "exercises", "commissioning"})),
     ("sessions", frozenset({"sessions", "study"})),
     ("console", frozenset({"console"})),
     ("interfaces", frozenset({"cli", "__init__"})),
