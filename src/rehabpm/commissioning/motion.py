@@ -18,7 +18,10 @@ the drive's friction and ``m a`` at the reference, plus a PD on the error (stiff
 ``m w^2`` with ``w = bandwidth_rad_s``, critical damping less the drive's own
 back-EMF damping) clamped at ``max_force_n``; the volts add the back-EMF at the
 reference speed. So the motion never pushes harder than ``max_force_n`` beyond what
-moves the platform along its path, well below a brake's holding force.
+moves the platform along its path; an axis held fast also gets the back-EMF
+compensation as force, its electrical damping times the reference speed (2 N at
+2 mm/s on the paper's limbs 1-3, 162 N on its geared limb 4, whose brake holds
+2178 N), until the following error stops it.
 
 It stops at once, and says why (:class:`Stop`), when:
 

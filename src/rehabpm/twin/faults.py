@@ -34,6 +34,7 @@ class TwinFaults:
         self.ft_bias_drift_n_per_s = 0.0
         self.ft_drift_start_s = 0.0
         self.relay_welded = False
+        self.stuck_brakes: frozenset[int] = frozenset()
 
     def freeze_encoder(self, axis: int) -> None:
         """Channel ``axis`` keeps reporting its present count (a cut encoder cable)."""
@@ -62,6 +63,11 @@ class TwinFaults:
             raise ValueError(f"weaken_brake: fraction {fraction} is not within [0, 1]")
         twin = self._twin
         twin._holding_n[axis] = fraction * twin.robot.drives.brake_holding_force_n[axis]
+
+    def stick_brake(self, axis: int) -> None:
+        """Axis ``axis``'s brake stays engaged whatever its output (a brake that will not
+        release: the axis is held fast)."""
+        self.stuck_brakes = self.stuck_brakes | {int(axis)}
 
     def weld_watchdog_relay(self) -> None:
         """The watchdog relay's contacts are welded: it no longer opens on a timeout."""

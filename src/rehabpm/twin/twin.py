@@ -439,6 +439,9 @@ class Twin:
         brake slips again when the force on it exceeds its holding force."""
         c = self._loop
         wanted = self._board.brake_release if enabled else _ALL_HELD
+        stuck = self.faults.stuck_brakes
+        if stuck:
+            wanted = tuple(w and k not in stuck for k, w in enumerate(wanted))
         if wanted != self._brakes_applied:
             self._brakes_applied = wanted
             for k in range(N_AXES):
