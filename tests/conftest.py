@@ -42,6 +42,8 @@ WALL_CLOCK_MODULES = frozenset({
     "test_canopen_kill",
     "test_canopen_loop",
     "test_cli",
+    "test_commissioning_canopen",
+    "test_commissioning_deadman",
     "test_console_browser",
     "test_console_runs",
     "test_console_security",

@@ -15,6 +15,7 @@ watchdog. Each returns a :class:`StepResult` in words the engineer reads.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,10 +132,17 @@ def watchdog_test(cards: CardSet) -> StepResult:
             cards.stop_heartbeat()
         else:
             raise MotionRefusedError(f"{cards.backend}: no way to stop its watchdog")
+        # A relay's timeout runs on the cards' time; the drives judge the heartbeat on
+        # the wall clock (an emulated bus's twin may run faster).
+        wall = not cards.watchdog_relay
+        began = time.monotonic()
         elapsed, cut_at = 0.0, None
         while elapsed < 3.0 * timeout:
             cards.wait(ticker.period_s)
-            elapsed += ticker.period_s
+            if wall:
+                time.sleep(ticker.period_s)
+            elapsed = time.monotonic() - began if wall else elapsed + ticker.period_s
+            cards.encoder.read()  # the cycle's read (CANopen: the SYNC the drives answer)
             inputs = cards.dio.read()
             cut = not inputs.watchdog_ok if cards.watchdog_relay else inputs.emergency_stop
             if cut:
