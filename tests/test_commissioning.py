@@ -278,3 +278,68 @@ def test_a_real_backend_is_refused_without_the_confirmation(tmp_path) -> None:
     with pytest.raises(ValueError, match=r"commissioning.*motion.max_force_n"):
         with open_cards(bad):
             pass
+
+
+# --------------------------------------------------------------------------- #
+# The command line
+# --------------------------------------------------------------------------- #
+
+
+def cli(*args: str, input: str | None = None):
+    from typer.testing import CliRunner
+
+    from rehabpm.cli import app
+
+    return CliRunner().invoke(app, list(args), input=input)
+
+
+def test_hardware_home_homes_the_twin_and_writes_what_it_found(tmp_path) -> None:
+    out = tmp_path / "homing.json"
+    result = cli("hardware", "home", "--deployment", str(FIVE_P), "--patient-clear",
+                 "--hold", "none", "--out", str(out))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "homed" in result.output
+    import json
+
+    written = json.loads(out.read_text())
+    assert written["ok"] and len(written["axes"]) == 4 and len(written["preset_counts"]) == 4
+    refused = cli("hardware", "home", "--deployment", str(FIVE_P), "--hold", "none", input="n\n")
+    assert refused.exit_code == 2 and "confirm that nobody is on the platform" in refused.output
+
+
+def test_hardware_steps_move_test_the_brakes_and_the_watchdog_on_the_twin() -> None:
+    base = ("--deployment", str(FIVE_P), "--yes")
+    moved = cli("hardware", "step", "move", *base, "--axis", "1", "--distance-mm", "2",
+                "--hold", "none")  # fmt: skip
+    assert moved.exit_code == 0, moved.output
+    assert "reached its target" in moved.output
+    too_far = cli("hardware", "step", "move", *base, "--axis", "1", "--distance-mm", "20",
+                  "--hold", "none")  # fmt: skip
+    assert too_far.exit_code == 2 and "at most 5 mm" in too_far.output
+    no_terminal = cli("hardware", "step", "move", *base, "--axis", "1", "--distance-mm", "2")
+    assert no_terminal.exit_code == 2 and "held key from a terminal" in no_terminal.output
+    brakes = cli("hardware", "step", "brake", *base)
+    assert brakes.exit_code == 0, brakes.output
+    assert brakes.output.count("held") == 4
+    watchdog = cli("hardware", "step", "watchdog", *base)
+    assert watchdog.exit_code == 0, watchdog.output
+    assert "the watchdog relay opened" in watchdog.output
+    declined = cli("hardware", "step", "brake", "--deployment", str(FIVE_P), input="n\n")
+    assert declined.exit_code == 1
+
+
+def test_every_step_refuses_a_real_backend_without_the_confirmation(tmp_path) -> None:
+    path = tmp_path / "advantech.toml"
+    table = '\n\n[hardware]\nbackend = "advantech"'
+    text = FIVE_P.read_text()
+    path.write_text(text.replace('robot = "upv_5p_config1"', 'robot = "upv_5p_config1"' + table))
+    for args in (
+        ("home", "--patient-clear"),
+        ("step", "move", "--axis", "0", "--distance-mm", "1", "--yes"),
+        ("step", "brake", "--yes"),
+        ("step", "watchdog", "--yes"),
+        ("check",),
+    ):
+        result = cli("hardware", *args, "--deployment", str(path))
+        assert result.exit_code == 2, (args, result.output)
+        assert "confirm with --real-hardware" in result.output

@@ -52,3 +52,16 @@ def test_the_watchdog_step_quick_stops_every_drive_within_its_heartbeat_timeout(
     # (0.1 s, the [hardware] default) before it stopped; then the cycle that noticed it.
     assert timeout - 0.1 - 0.01 < result.data["cut_after_s"] <= timeout + 0.05
     assert_safe(twin)
+
+
+def test_hardware_check_talks_to_the_emulated_drives(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from rehabpm.cli import app
+
+    result = CliRunner().invoke(
+        app, ["hardware", "check", "--deployment", str(on_canopen(tmp_path))]
+    )
+    assert result.exit_code == 0, result.output
+    assert "6 of 6 checks passed" in result.output
+    assert "every drive answers the cycle" in result.output

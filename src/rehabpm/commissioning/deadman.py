@@ -44,8 +44,11 @@ class KeyHold:
         self, fd: int | None = None, *, release_s: float = 0.2, arm_s: float = 1.0,
         clock=time.monotonic,
     ) -> None:  # fmt: skip
-        self.fd = sys.stdin.fileno() if fd is None else fd
-        if not os.isatty(self.fd):
+        try:
+            self.fd = sys.stdin.fileno() if fd is None else fd
+        except (OSError, ValueError):  # standard input replaced by something without a file
+            self.fd = -1
+        if self.fd < 0 or not os.isatty(self.fd):
             raise NoTerminalError(
                 "the dead-man hold reads a held key from a terminal, and this is not one"
             )

@@ -16,6 +16,11 @@ The checks, in order:
 5. the emergency stop is released;
 6. the watchdog relay closes while its output toggles;
 7. the watchdog relay opens once the toggling stops for longer than its timeout.
+
+CiA 402 drives have no watchdog relay (``watchdog_relay=False``): the controller's
+heartbeat is their watchdog, so 6 and 7 become one check, that every drive answers
+the cycle's SYNC and none is in fault; ``rehabpm hardware step watchdog`` stops the
+heartbeat and sees the drives quick-stop.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ def check_cards(
     toggle_period_s: float = 0.005,
     rest_counts: int = 2,
     n_axes: int = 4,
+    watchdog_relay: bool = True,
 ) -> list[Check]:
     """Run the checks of the module doc; the outputs are safe before and after.
 
@@ -63,6 +69,7 @@ def check_cards(
         wait: lets ``seconds`` pass (simulated or real).
         toggle_period_s: how often the watchdog output toggles while it should be held.
         rest_counts: how far a counter may move at rest (noise), counts.
+        watchdog_relay: the cards have a watchdog relay (False: CANopen drives).
     """
     checks: list[Check] = []
     _safe(dac, dio, n_axes)
@@ -94,6 +101,16 @@ def check_cards(
             "emergency stop released", not inputs.emergency_stop,
             "pressed (or its circuit open)" if inputs.emergency_stop else "released",
         ))  # fmt: skip
+        if not watchdog_relay:
+            for _ in range(5):
+                encoder.read()  # a cycle: the drives answer its SYNC
+                wait(toggle_period_s)
+            answering = dio.read().watchdog_ok
+            checks.append(Check(
+                "every drive answers the cycle, none in fault", answering,
+                "all answered" if answering else "a drive did not answer or is in fault",
+            ))  # fmt: skip
+            return checks
         level = dio.outputs().watchdog
         elapsed = 0.0
         while elapsed < 2.0 * watchdog_timeout_s:
