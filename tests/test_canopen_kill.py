@@ -109,3 +109,55 @@ def test_killing_the_controller_quick_stops_and_brakes_every_drive(channel) -> N
                 process.wait(5)
         drives.stdin.close()
         drives.stdout.close()
+
+
+def test_the_runner_drives_canopen_drives_on_a_named_bus(channel, tmp_path) -> None:
+    """``rehabpm run --real-hardware`` with ``[hardware] backend = "canopen"`` on a named
+    bus: the drives of another process are started, enabled, commanded every cycle and
+    stopped in the safe order. Their motors are still (a bench drive: no mechanics), so
+    the tracking means nothing here; the bus traffic and the drives' states do."""
+    from rehabpm.paths import PAPER_DEPLOYMENT
+    from rehabpm.rt.deployment import DeploymentError
+    from rehabpm.run import run_deployment
+
+    path = tmp_path / "paper_on_a_bus.toml"
+    table = f'[hardware]\nbackend = "canopen"\ninterface = "udp_multicast"\nchannel = "{channel}"'
+    path.write_text(PAPER_DEPLOYMENT.read_text().replace(
+        'robot = "paper"', f'robot = "paper"\n\n{table}', 1))  # fmt: skip
+    with pytest.raises(DeploymentError, match="talks to real hardware: confirm with"):
+        run_deployment(path, duration_s=0.1)
+    with pytest.raises(DeploymentError, match="runs on the wall clock"):
+        run_deployment(path, duration_s=0.1, realtime=False, real_hardware=True)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    drives = subprocess.Popen(
+        [sys.executable, "-m", "rehabpm.hardware.canopen.drives_process",
+         "--interface", "udp_multicast", "--channel", channel],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+    )  # fmt: skip
+    try:
+        assert _lines(drives, lambda ls: any(x.get("ready") for x in ls), 30.0), "no drives"
+        # At 100 Hz: the emulated drives answer a SYNC in a few ms from their process.
+        run = run_deployment(path, duration_s=1.0, realtime=True, real_hardware=True,
+                             activity={"priority": None, "period_s": 0.01})  # fmt: skip
+        lines = _lines(drives, lambda ls: False, 0.5)
+    finally:
+        if drives.poll() is None:
+            drives.kill()
+            drives.wait(5)
+        drives.stdin.close()
+        drives.stdout.close()
+    assert run.summary.attachments["hardware"]["backend"] == f"canopen on udp_multicast {channel}"
+    assert run.summary.twin_final is None  # no twin behind real hardware
+    assert run.result.statistics["cycles"] > 0
+    # A bench drive's motor never turns: under a growing command the safety layer sees a
+    # frozen encoder and stops the run at once, as it must on a robot.
+    codes = [e.code.name for e in run.summary.safety.events]
+    assert codes and codes[0] == "ENCODER_FROZEN", run.summary.safety.events
+    by_node = {n: [x for x in lines if x.get("node") == n] for n in NODES}
+    for seen in by_node.values():
+        # Enabled and its brake released by the run (the actuator card's start), driven
+        # with the PID's torque every cycle ...
+        assert any(x["state"] == "OPERATION_ENABLED" and not x["brake"] for x in seen), seen
+        assert any(x["torque_nm"] != 0.0 for x in seen), seen
+        # ... and left with no torque and its brake on (the safe stop).
+        assert seen[-1]["brake"] and seen[-1]["torque_nm"] == 0.0, seen[-1]

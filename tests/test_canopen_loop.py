@@ -57,5 +57,5 @@ def test_movement_1_through_canopen_tracks_within_ten_percent_of_the_direct_twin
 
 def test_a_canopen_bus_named_is_refused_by_the_runner(tmp_path) -> None:
     path = with_hardware(tmp_path, '[hardware]\nbackend = "canopen"\nchannel = "can0"')
-    with pytest.raises(DeploymentError, match=r"canopen' on virtual can0: run_deployment starts"):
+    with pytest.raises(DeploymentError, match=r"canopen' on virtual can0 talks to real hardware"):
         run_deployment(path, duration_s=0.1)

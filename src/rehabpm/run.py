@@ -33,7 +33,12 @@ from rehabpm.components.reference import ReferenceInbox
 from rehabpm.components.safety import safety_mode_of
 from rehabpm.components.safety_events import Homing, SafetyLog, SafetyMode
 from rehabpm.geometry import robot_file
-from rehabpm.hardware.backend import HardwareSettings, command_limit_problems, hardware_settings
+from rehabpm.hardware.backend import (
+    HardwareSettings,
+    command_limit_problems,
+    hardware_settings,
+    is_real,
+)
 from rehabpm.paths import REPO
 from rehabpm.robot import Robot
 from rehabpm.rt import (
@@ -110,14 +115,14 @@ def robot_of(deployment: Deployment) -> Robot:
     return Robot.load(name if candidate.suffix == ".toml" else robot_file(name))
 
 
-def check_hardware(deployment: Deployment, robot: Robot) -> HardwareSettings:
+def check_hardware(
+    deployment: Deployment, robot: Robot, *, real_hardware: bool = False
+) -> HardwareSettings:
     """Refuse, before anything starts, what the deployment's hardware cannot do.
 
-    The ``[hardware]`` backend must be one the runner can start (the twin, or CANopen
-    drives emulated on a virtual bus: the real backends are driven by their own tools
-    until the runner starts them),
-    and no component's command limit may exceed the analog outputs' range
-    (``robot.cards.dac_range_v``).
+    A real backend (the Advantech cards, CANopen drives on a named bus) needs
+    ``real_hardware`` (the person at the robot confirmed it); no component's command
+    limit may exceed the analog outputs' range (``robot.cards.dac_range_v``).
 
     Returns:
         The validated ``[hardware]`` settings.
@@ -135,15 +140,14 @@ def check_hardware(deployment: Deployment, robot: Robot) -> HardwareSettings:
     )
     if problems:
         raise DeploymentError(f"{where}: " + "; ".join(problems))
-    if settings.backend == "canopen" and settings.channel is None:
-        return settings  # emulated drives on a virtual bus, backed by the twin
-    if settings.backend != "twin":
+    if is_real(settings) and not real_hardware:
         raise DeploymentError(
             f"{where}: [hardware] backend = {settings.backend!r}"
             + (f" on {settings.interface} {settings.channel}" if settings.backend == "canopen"
                else "")
-            + ": run_deployment starts the twin, and CANopen drives emulated on a virtual "
-            "bus, so far (docs/hardware.md: what each backend does today)"
+            + " talks to real hardware: confirm with --real-hardware "
+            "(run_deployment(real_hardware=True)) once the cards are there, the brakes "
+            "engaged and nobody on the platform (docs/hardware.md)"
         )  # fmt: skip
     return settings
 
@@ -240,6 +244,7 @@ def run_deployment(
     robot: Robot | None = None,
     resources: Mapping[str, Any] | None = None,
     trace_file: bool = True,
+    real_hardware: bool = False,
 ) -> Run:
     """Run ``path`` on a fresh twin for ``duration_s``; write ``summary.json`` into ``out_dir``.
 
@@ -259,6 +264,9 @@ def run_deployment(
     are given to the components besides the run's own (e.g. a patient's leg model).
     ``out_dir`` also gets ``safety_events.json`` and, unless ``trace_file=False`` (when the
     recording holds what is needed), ``trace.npz``.
+    ``real_hardware`` confirms that a real ``[hardware]`` backend may be started (the cards
+    are there, the brakes engaged, nobody on the platform): then no twin is made and the
+    run is on the wall clock.
     """
     hooks = hooks or RunHooks()
     resources_given = dict(resources or {})
@@ -270,19 +278,22 @@ def run_deployment(
         for name, values in (properties or {}).items():
             deployment = deployment.with_properties(name, values)
         robot = robot_of(deployment) if robot is None else robot
-        hardware = check_hardware(deployment, robot)
+        hardware = check_hardware(deployment, robot, real_hardware=real_hardware)
+        real = is_real(hardware)
+        if real and twin is not None:
+            raise DeploymentError(f"{deployment.source}: a real backend has no twin behind it")
         extra_components, extra_connections = [], []
         for attachment in attachments:
             components, connections = attachment.extras()
             extra_components.extend(components)
             extra_connections.extend(connections)
-        if twin is None:
+        if twin is None and not real:
             types = [deployment.registry[c.type] for c in deployment.spec.component]
             types += [type(c) for c in extra_components]
             needs_cards = any(set(cls.requires) & set(CARD_RESOURCES) for cls in types)
             twin = Twin(robot, seed=seed) if needs_cards else None
         activity_spec = deployment.activity.model_copy(update=dict(activity or {}))
-        if hardware.backend == "canopen":
+        if hardware.backend == "canopen" and not real:
             if twin is None:
                 raise DeploymentError(
                     f"{deployment.source}: [hardware] canopen: no card to emulate"
@@ -292,6 +303,13 @@ def run_deployment(
             drives = CanopenOnTwin(twin, hardware, activity_spec.period_s)
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
+        if real:
+            if not use_realtime:
+                raise DeploymentError(
+                    f"{deployment.source}: [hardware] {hardware.backend} is real hardware: "
+                    'it runs on the wall clock ([activity] executor = "realtime")'
+                )
+            drives = _RealCards(hardware, robot, activity_spec.period_s)
         if recorder_process is None:
             # A short lockstep run is over before a spawned writer process has
             # started (imports, ~0.6 s): a thread writes it sooner. A forked one
@@ -339,7 +357,7 @@ def run_deployment(
             resources.update(recording.resources())
             recording.safety_log = safety_log
         hook = hooks.before_period
-        if drives is not None:
+        if drives is not None and twin is not None:
             hook = drives.before_period if hook is None else _both(drives.before_period, hook)
         plant = twin if hook is None or twin is None else _HookedPlant(twin, hook)
         common = {
@@ -383,7 +401,7 @@ def run_deployment(
         _close([a for a in attachments if a not in started])
         if drives is not None:
             drives.close()
-            attached["canopen_emulation"] = drives.report()
+            attached[drives.name] = drives.report()
     summary = summarise(
         deployment, result, tracking, twin,
         safety=SafetySummary(
@@ -581,6 +599,32 @@ def _both(first: Callable[[Twin, float], None], second: Callable[[Twin, float], 
         second(twin, time_s)
 
     return hook
+
+
+class _RealCards:
+    """A real backend's cards (``hardware.opening``), for one run: opened here, given to
+    the components as their encoder, DAC and digital I/O, closed in the safe order."""
+
+    name = "hardware"
+
+    def __init__(self, settings, robot: Robot, period_s: float) -> None:
+        from rehabpm.hardware.opening import open_advantech, open_canopen
+
+        if settings.backend == "advantech":
+            self.opened = open_advantech(settings, dac_range_v=robot.cards.dac_range_v,
+                                         decoding=robot.cards.decoding)  # fmt: skip
+        else:
+            self.opened = open_canopen(settings, sync_period_s=period_s)
+
+    def resources(self) -> dict:
+        o = self.opened
+        return {"encoder": o.encoder, "dac": o.dac, "dio": o.dio}
+
+    def report(self) -> dict:
+        return {"backend": self.opened.description}
+
+    def close(self) -> None:
+        self.opened.close()
 
 
 class _HookedPlant:

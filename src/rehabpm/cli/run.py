@@ -95,6 +95,14 @@ def run(
     multicast: Annotated[
         bool, typer.Option("--multicast", help="Allow DDS multicast (off by default).")
     ] = False,
+    real_hardware: Annotated[
+        bool,
+        typer.Option(
+            "--real-hardware",
+            help="Confirm that the deployment's real [hardware] may be started (the cards "
+            "are there, the brakes engaged, nobody on the platform).",
+        ),
+    ] = False,
 ) -> None:
     """Run a deployment on the digital twin and summarise tracking and cycle statistics."""
     # The runner loads MuJoCo (and the bridge cyclonedds): only for the commands that run.
@@ -121,6 +129,7 @@ def run(
             result = run_deployment(
                 plan.deployment, duration_s=duration, realtime=plan.realtime, out_dir=out,
                 seed=seed, progress=progress, attachments=plan.attachments,
+                real_hardware=real_hardware,
             )  # fmt: skip
     print_run_summary(result.summary, out)
     if result.summary.faulted:

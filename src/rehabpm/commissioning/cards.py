@@ -31,6 +31,7 @@ from rehabpm.commissioning.settings import CommissioningSettings, commissioning_
 from rehabpm.hardware.backend import hardware_settings
 from rehabpm.hardware.cards import AnalogOutput, DigitalIO, EncoderCounter
 from rehabpm.hardware.force import ForceSensorCard
+from rehabpm.hardware.opening import open_advantech, open_canopen
 from rehabpm.robot import Robot
 from rehabpm.run import load_deployment, robot_of
 from rehabpm.twin import Twin
@@ -129,54 +130,19 @@ def _twin_set(twin: Twin, settings: CommissioningSettings, pace: bool, hw) -> Ca
     return cards
 
 
-def _advantech_set(robot: Robot, settings: CommissioningSettings, hw) -> CardSet:
-    from rehabpm.hardware.advantech.pci1720 import Pci1720Dac
-    from rehabpm.hardware.advantech.pci1784 import Pci1784Counter, Pci1784DigitalIO
-    from rehabpm.hardware.advantech.ports import DevPortIO, find_pci_cards
-    from rehabpm.hardware.advantech.registers import (
-        ADVANTECH_VENDOR_ID,
-        PCI1720_DEVICE_ID,
-        PCI1784_DEVICE_ID,
-    )
-
-    if hw.route != "ports":
-        raise ValueError(f"advantech: the {hw.route!r} route has no bring-up yet (use ports)")
-    dacs = find_pci_cards(ADVANTECH_VENDOR_ID, PCI1720_DEVICE_ID)
-    counters = find_pci_cards(ADVANTECH_VENDOR_ID, PCI1784_DEVICE_ID)
-    if len(dacs) <= hw.dac_index or len(counters) <= hw.counter_index:
-        raise ValueError(
-            f"advantech: found {len(dacs)} PCI-1720 and {len(counters)} PCI-1784 on the PCI bus; "
-            f"the deployment names PCI-1720 #{hw.dac_index} and PCI-1784 #{hw.counter_index}"
-        )
-    dac_card, counter_card = dacs[hw.dac_index], counters[hw.counter_index]
-    dac = Pci1720Dac(DevPortIO(dac_card.io_base, dac_card.io_size),
-                     range_v=robot.cards.dac_range_v)  # fmt: skip
-    ports = DevPortIO(counter_card.io_base, counter_card.io_size)
-    dio = Pci1784DigitalIO(ports)
+def _real_set(robot: Robot, settings: CommissioningSettings, hw) -> CardSet:
+    if hw.backend == "advantech":
+        opened = open_advantech(hw, dac_range_v=robot.cards.dac_range_v,
+                                decoding=robot.cards.decoding)  # fmt: skip
+    else:
+        opened = open_canopen(hw, sync_period_s=settings.period_s)
     cards = CardSet(
-        backend="advantech", robot=robot, settings=settings,
-        encoder=Pci1784Counter(ports, decoding=robot.cards.decoding), dac=dac, dio=dio,
-        wait=time.sleep, real=True, watchdog_timeout_s=robot.cards.watchdog_timeout_s,
+        backend=opened.description, robot=robot, settings=settings, encoder=opened.encoder,
+        dac=opened.dac, dio=opened.dio, wait=time.sleep, real=True,
+        watchdog_timeout_s=opened.watchdog_timeout_s or robot.cards.watchdog_timeout_s,
+        watchdog_relay=opened.watchdog_relay, stop_heartbeat=opened.stop_heartbeat,
     )  # fmt: skip
-    cards._closers.append(dio.close)
-    return cards
-
-
-def _canopen_set(robot: Robot, settings: CommissioningSettings, hw) -> CardSet:
-    from rehabpm.hardware.canopen.backend import CanopenDrives
-
-    backend = CanopenDrives(
-        tuple(hw.node_ids), channel=hw.channel, interface=hw.interface, bitrate=hw.bitrate,
-        sync_period_s=settings.period_s, heartbeat_s=hw.heartbeat_s,
-    )  # fmt: skip
-    backend.start()
-    cards = CardSet(
-        backend=f"canopen on {hw.interface} {hw.channel}", robot=robot, settings=settings,
-        encoder=backend.encoder, dac=backend.dac, dio=backend.dio, wait=time.sleep, real=True,
-        watchdog_timeout_s=backend.consumer_timeout_s, watchdog_relay=False,
-        stop_heartbeat=backend.stop_heartbeat,
-    )  # fmt: skip
-    cards._closers.append(backend.close)
+    cards._closers.append(opened.close)
     return cards
 
 
@@ -212,10 +178,8 @@ def open_cards(
         )
     if not real:
         cards = _twin_set(twin or Twin(robot), settings, pace, hw)
-    elif hw.backend == "advantech":
-        cards = _advantech_set(robot, settings, hw)
     else:
-        cards = _canopen_set(robot, settings, hw)
+        cards = _real_set(robot, settings, hw)
     try:
         yield cards
     finally:

@@ -12,8 +12,9 @@ analog outputs can produce (e.g. a PID with ``u_max_v = [50, ...]`` on a
 +/-5 V DAC). The components never see the backend: they talk to the card
 protocols of :mod:`rehabpm.hardware.cards` whichever stands behind them.
 
-Which backend the runner can start today is the runner's (``run.py``); this
-module only reads and checks the table.
+The runner (``run.py``) starts each backend; this module only reads and checks the
+table, and :func:`is_real` says whether it names real hardware (which the runner and
+the bring-up start only when the person at the robot confirms it).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ __all__ = [
     "TwinSettings",
     "command_limit_problems",
     "hardware_settings",
+    "is_real",
 ]
 
 BACKENDS = ("twin", "advantech", "canopen")
@@ -111,6 +113,14 @@ def hardware_settings(raw: object, where: str = "deployment") -> HardwareSetting
             for e in exc.errors()
         )
         raise ValueError(f"{where}: [hardware] ({raw['backend']}): {problems}") from None
+
+
+def is_real(settings: HardwareSettings) -> bool:
+    """The settings name real hardware (the Advantech cards, or CANopen drives on a named
+    bus), not the twin or drives emulated on it."""
+    return settings.backend == "advantech" or (
+        settings.backend == "canopen" and settings.channel is not None
+    )
 
 
 def command_limit_problems(

@@ -148,6 +148,9 @@ class CanopenOnTwin:
     encoder, DAC and digital I/O. Started (NMT, SDO, PDO maps) here; enabled by the
     actuator card's start; closed in the safe order after the run."""
 
+    name = "canopen_emulation"
+    """Where ``summary.json``'s attachments hold :meth:`report`."""
+
     def __init__(self, twin: Twin, settings, period_s: float) -> None:
         self.bench = DriveBench(twin, tuple(settings.node_ids))
         try:
