@@ -76,9 +76,16 @@ def test_an_unknown_backend_setting_is_refused_when_loading(tmp_path) -> None:
         load_deployment(path)
 
 
-def test_the_twin_backend_runs_and_the_others_are_refused_by_the_runner(tmp_path) -> None:
+def test_the_twin_backend_runs_and_a_real_one_needs_the_confirmation_and_its_cards(tmp_path):
     run = run_deployment(with_hardware(tmp_path, '[hardware]\nbackend = "twin"'), duration_s=0.2)
     assert run.summary.status.value == "completed"
     advantech = with_hardware(tmp_path, '[hardware]\nbackend = "advantech"')
-    with pytest.raises(DeploymentError, match=r"'advantech': run_deployment starts the twin"):
+    with pytest.raises(DeploymentError, match=r"'advantech' talks to real hardware: confirm"):
         run_deployment(advantech, duration_s=0.2)
+    from rehabpm.hardware.advantech.ports import find_pci_cards
+    from rehabpm.hardware.advantech.registers import ADVANTECH_VENDOR_ID, PCI1720_DEVICE_ID
+
+    if find_pci_cards(ADVANTECH_VENDOR_ID, PCI1720_DEVICE_ID):
+        pytest.skip("Advantech cards on this machine: tests/test_hardware_real.py checks them")
+    with pytest.raises(ValueError, match="found 0 PCI-1720 and 0 PCI-1784 on the PCI bus"):
+        run_deployment(advantech, duration_s=0.2, realtime=True, real_hardware=True)
