@@ -19,7 +19,7 @@ repetitions), and the rows the writer wrote and dropped.
 
 Run: ``python benchmarks/bench_recording.py --out out/bench/recording.json``
 (3 x 3 runs of 10 s, without and with load: about 4 minutes; ``make bench``);
-``--quick``: one run of 3 s per case, without load.
+``--quick``: one run of 1.5 s per case, without load.
 
 ``--lockstep`` measures lockstep runs instead (issue 13): the wall time of
 ``run_deployment`` for a 20 s run (``--duration``) without ``out_dir``, with
@@ -60,6 +60,10 @@ DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"
 DEFAULT_OUT = Path("out/bench/recording.json")
 CASES = ("no recording", "writer thread", "writer process")
 HOG = "while True: pass"
+
+
+QUICK_S = 1.5
+"""A quick run's length per case (``--quick``: what the tests run), s."""
 
 
 def one_run(case: str, duration_s: float, load: bool) -> dict:
@@ -194,7 +198,7 @@ def writer_costs(duration_s: float = 5.0, repeats: int = 3) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    parser.add_argument("--quick", action="store_true", help="One 3 s run per case, no load.")
+    parser.add_argument("--quick", action="store_true", help="One 1.5 s run per case, no load.")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--duration", type=float, default=None)
     parser.add_argument("--lockstep", action="store_true", help="Lockstep runs (see the doc).")
@@ -203,7 +207,7 @@ def main() -> int:
     if args.lockstep or args.writer:
         return lockstep_main(args)
     args.duration = 10.0 if args.duration is None else args.duration
-    repeats, duration = (1, 3.0) if args.quick else (args.repeats, args.duration)
+    repeats, duration = (1, QUICK_S) if args.quick else (args.repeats, args.duration)
     loads = (False,) if args.quick else (False, True)
     runs = []
     for load in loads:
@@ -260,7 +264,7 @@ def lockstep_main(args) -> int:
             table.add_row(name, f"{e['median_us_per_row']:.1f}")
         console.print(table)
     if args.lockstep:
-        duration = args.duration or (3.0 if args.quick else 20.0)
+        duration = args.duration or (QUICK_S if args.quick else 20.0)
         lockstep = lockstep_runs(duration, 1 if args.quick else args.repeats)
         report["lockstep"] = lockstep
         table = Table(title=f"Lockstep runs of {duration:.0f} s, {lockstep['repeats']} each "

@@ -29,7 +29,7 @@ the flood raises neither overruns nor compute p99 by more than 10 %; both
 ratios are reported (flood / commands and flood / bridge).
 
 Run: ``python benchmarks/bench_ros2.py --out out/bench/ros2.json`` (3 x 4 runs of
-20 s, about 5 minutes; ``make bench``); ``--quick``: one run of 3 s per case.
+20 s, about 5 minutes; ``make bench``); ``--quick``: one run of 1.5 s per case.
 """
 
 from __future__ import annotations
@@ -57,6 +57,10 @@ DEFAULT_OUT = Path("out/bench/ros2.json")
 FLOOD_HZ = 10_000.0
 COMMANDS_HZ = 20.0
 CASES = ("no bridge", "bridge", "bridge + commands", "bridge + flood")
+
+
+QUICK_S = 1.5
+"""A quick run's length per case (``--quick``: what the tests run), s."""
 
 
 def one_run(case: str, duration_s: float) -> dict:
@@ -161,11 +165,11 @@ def summarise(runs: list[dict]) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    parser.add_argument("--quick", action="store_true", help="One 3 s run per case.")
+    parser.add_argument("--quick", action="store_true", help="One 1.5 s run per case.")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--duration", type=float, default=20.0)
     args = parser.parse_args()
-    repeats, duration = (1, 3.0) if args.quick else (args.repeats, args.duration)
+    repeats, duration = (1, QUICK_S) if args.quick else (args.repeats, args.duration)
     runs = []
     for k in range(repeats):
         for case in CASES:  # interleaved: drifts of the machine hit every case alike

@@ -50,6 +50,7 @@ WALL_CLOCK_MODULES = frozenset({
     "test_distributed",
     "test_faults_dask",
     "test_handoff",
+    "test_hardware_backend",
     "test_mcap",
     "test_netft",
     "test_netft_loop",

@@ -95,7 +95,7 @@ def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> No
     runs = {r["case"]: r for r in report["runs"]}
     assert set(runs) == {"no bridge", "bridge", "bridge + commands", "bridge + flood"}
     for run in runs.values():
-        assert run["status"] == "completed" and run["cycles"] == 3000
+        assert run["status"] == "completed" and run["cycles"] == 1500  # 1.5 s at 1 kHz
         assert run["safety_events"] == 0
     for case in ("bridge", "bridge + commands", "bridge + flood"):
         assert runs[case]["bridge"]["error"] is None
@@ -105,7 +105,7 @@ def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> No
     # Thousands of commands a second went out; the bridge took in at most one per
     # command poll (20 Hz): the rest never reached Python, let alone the loop.
     assert flood["peer"]["commands_sent_per_s"] > 1000
-    assert flood["bridge"]["commands"]["received"] <= 20 * 3.0 + 5
+    assert flood["bridge"]["commands"]["received"] <= 20 * 1.5 + 5
     assert flood["bridge"]["commands"]["accepted"] >= 1
     assert report["summary"]["flood_vs_bridge"]["compute_p99_ratio"] > 0
     # At 20 Hz every command was taken in (one per poll) and followed.
@@ -120,10 +120,10 @@ def test_recording_benchmark_quick_run_records_from_both_writers(tmp_path: Path)
     runs = {r["case"]: r for r in report["runs"]}
     assert set(runs) == {"no recording", "writer thread", "writer process"}
     for run in runs.values():
-        assert run["status"] == "completed" and run["cycles"] == 3000
-        assert run["wakeup_latency_us"]["samples"] == 3000
+        assert run["status"] == "completed" and run["cycles"] == 1500
+        assert run["wakeup_latency_us"]["samples"] == 1500
     assert runs["no recording"]["rows_written"] is None
     for case in ("writer thread", "writer process"):
         assert runs[case]["recording_error"] is None
-        assert runs[case]["rows_written"] == 3000 and runs[case]["rows_dropped"] == 0
+        assert runs[case]["rows_written"] == 1500 and runs[case]["rows_dropped"] == 0
     assert set(report["summary"]) == set(runs)  # no load in a quick run

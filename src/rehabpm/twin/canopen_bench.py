@@ -91,10 +91,10 @@ class DriveBench:
         return signed / self.counts_per_rad
 
     def _index(self, axis: int) -> int | None:
-        latch = self.twin.encoder.read_index()
-        if not latch.seen[axis]:
+        board = self.twin._board  # the twin's own latch, looked at on every SYNC
+        if not board.index_seen[axis]:
             return None
-        counts = int(latch.counts[axis])
+        counts = int(board.index_counts[axis])
         return counts - (1 << 32) if counts >= 1 << 31 else counts
 
     def _speed(self, axis: int) -> float:

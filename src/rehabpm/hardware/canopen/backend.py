@@ -29,6 +29,7 @@ then brakes, then disable (shutdown, disable voltage), then NMT stop.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 from collections.abc import Sequence
@@ -65,6 +66,10 @@ BRAKE_SET = 0x1
 
 RATED_PER_MILLE = 1000
 
+_TPDO1 = struct.Struct("<Hih")  # statusword, position actual, torque actual
+_TPDO2 = struct.Struct("<i")  # velocity actual
+_RPDO1 = struct.Struct("<HhI")  # controlword, target torque, digital outputs (0x60FE:01)
+
 
 class DriveError(RuntimeError):
     """A drive did not do what it was told (names the drive and its statusword)."""
@@ -80,6 +85,7 @@ class _Drive:
         self.velocity = 0
         self.torque = 0
         self.synced = 0  # the SYNC number of the last TPDO set received
+        self.rpdo_cob_id = 0
         self.cw_var: canopen.pdo.PdoVariable | None = None
         self.torque_var: canopen.pdo.PdoVariable | None = None
         self.outputs_var: canopen.pdo.PdoVariable | None = None
@@ -207,18 +213,23 @@ class CanopenDrives:
         drive.outputs_var = rpdo.add_variable(0x60FE, 1)
         rpdo.trans_type = 255  # applied on receipt: it is sent right after the SYNC
         rpdo.enabled = True
+        drive.rpdo_cob_id = rpdo.cob_id
         node.tpdo.save()
         node.rpdo.save()
         tpdo2.add_callback(lambda pdo_map, drive=drive: self._on_tpdo(drive))
 
     def _on_tpdo(self, drive: _Drive) -> None:
-        # TPDO2 follows TPDO1 on the bus: both are in when it arrives.
+        # TPDO2 follows TPDO1 on the bus: both are in when it arrives. The maps are the
+        # ones _configure_pdos wrote, so their bytes are unpacked at once (the library's
+        # per-variable decoding costs more than the rest of the cycle's work).
         tpdo1, tpdo2 = drive.node.tpdo[1], drive.node.tpdo[2]
+        status, position, torque = _TPDO1.unpack_from(tpdo1.data)
+        (velocity,) = _TPDO2.unpack_from(tpdo2.data)
         with self._received:
-            drive.statusword = tpdo1[0].raw
-            drive.position = tpdo1[1].raw
-            drive.torque = tpdo1[2].raw
-            drive.velocity = tpdo2[0].raw
+            drive.statusword = status
+            drive.position = position
+            drive.torque = torque
+            drive.velocity = velocity
             drive.synced = self._sync_count
             self._received.notify_all()
 
@@ -307,13 +318,13 @@ class CanopenDrives:
         return ok
 
     def _send_rpdos(self) -> None:
+        send = self.network.send_message
         for drive, target, released in zip(
             self.drives, self._target, self._brake_released, strict=True
         ):
-            drive.cw_var.raw = self._controlword
-            drive.torque_var.raw = target
-            drive.outputs_var.raw = 0 if released else BRAKE_SET
-            drive.node.rpdo[1].transmit()
+            # RPDO1 as _configure_pdos mapped it: controlword, target torque, 0x60FE:01.
+            outputs = 0 if released else BRAKE_SET
+            send(drive.rpdo_cob_id, _RPDO1.pack(self._controlword, target, outputs))
 
     def states(self) -> list[State | None]:
         """Each drive's state as its last statusword reported it."""
