@@ -66,13 +66,21 @@ def channel() -> str:
     return f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
 
 
-def test_killing_the_controller_quick_stops_and_brakes_every_drive(channel) -> None:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    drives = subprocess.Popen(
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def drives_process(channel: str) -> subprocess.Popen:
+    """The emulated drives in a process of their own on the ``udp_multicast`` bus ``channel``."""
+    return subprocess.Popen(
         [sys.executable, "-m", "rehabpm.hardware.canopen.drives_process",
          "--interface", "udp_multicast", "--channel", channel],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=ENV,
     )  # fmt: skip
+
+
+def test_killing_the_controller_quick_stops_and_brakes_every_drive(channel) -> None:
+    env = ENV
+    drives = drives_process(channel)
     controller = None
     try:
         assert _lines(drives, lambda ls: any(x.get("ready") for x in ls), 30.0), "no drives"
@@ -128,12 +136,7 @@ def test_the_runner_drives_canopen_drives_on_a_named_bus(channel, tmp_path) -> N
         run_deployment(path, duration_s=0.1)
     with pytest.raises(DeploymentError, match="runs on the wall clock"):
         run_deployment(path, duration_s=0.1, realtime=False, real_hardware=True)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    drives = subprocess.Popen(
-        [sys.executable, "-m", "rehabpm.hardware.canopen.drives_process",
-         "--interface", "udp_multicast", "--channel", channel],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
-    )  # fmt: skip
+    drives = drives_process(channel)
     try:
         assert _lines(drives, lambda ls: any(x.get("ready") for x in ls), 30.0), "no drives"
         # At 100 Hz: the emulated drives answer a SYNC in a few ms from their process.
