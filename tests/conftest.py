@@ -41,16 +41,12 @@ WALL_CLOCK_MODULES = frozenset({
     "test_canopen",
     "test_canopen_kill",
     "test_canopen_loop",
-    "test_cli",
     "test_commissioning_canopen",
     "test_commissioning_deadman",
     "test_console_browser",
     "test_console_runs",
-    "test_console_security",
     "test_distributed",
-    "test_faults_dask",
     "test_handoff",
-    "test_hardware_backend",
     "test_mcap",
     "test_netft",
     "test_netft_loop",
@@ -61,15 +57,28 @@ WALL_CLOCK_MODULES = frozenset({
     "test_ros2_bridge",
     "test_rt_executors",
     "test_run",
-    "test_sessions_run",
     "test_shm",
-    "test_study_engine",
 })  # fmt: skip
 """Test modules that measure or depend on the wall clock: real-time loops, processes and
 threads that must keep up, sockets, a browser, latency limits. ``make test`` runs them
 after the others, alone on the machine (``-m wall_clock``); the others run on two
 workers (``-m "not wall_clock" -n 2``), since their results do not depend on time.
 ``tests/test_suite_split.py`` checks that a module using the wall clock is listed here."""
+
+
+PROCESS_MODULES = frozenset({
+    "test_cli",
+    "test_console_security",
+    "test_faults_dask",
+    "test_hardware_backend",
+    "test_sessions_run",
+    "test_study_engine",
+})  # fmt: skip
+"""Test modules that start other processes, threads or sockets, or use the wall clock, only
+to wait for them, with timeouts of seconds: nothing they assert depends on how fast the
+machine is (no latency, rate or overrun), so they run with the others on two workers.
+``tests/test_suite_split.py`` checks that a module using the wall clock is in one of the
+two lists."""
 
 
 def pytest_collection_modifyitems(config, items) -> None:

@@ -1,11 +1,12 @@
-"""``make test`` runs the wall-clock tests alone: every module that needs it is listed."""
+"""``make test`` runs the wall-clock tests alone: every module that needs it is listed, or
+listed as one that only waits for other processes (``PROCESS_MODULES``)."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from conftest import WALL_CLOCK_MODULES
+from conftest import PROCESS_MODULES, WALL_CLOCK_MODULES
 
 TESTS = Path(__file__).resolve().parent
 
@@ -24,9 +25,10 @@ def test_every_module_that_uses_the_wall_clock_runs_alone() -> None:
         if path.name != Path(__file__).name and USES_THE_WALL_CLOCK.search(path.read_text())
     }
     assert found, "the pattern finds nothing: it is out of date"
-    assert sorted(found - WALL_CLOCK_MODULES) == []
+    assert sorted(found - WALL_CLOCK_MODULES - PROCESS_MODULES) == []
+    assert sorted(WALL_CLOCK_MODULES & PROCESS_MODULES) == []
 
 
 def test_every_listed_module_exists() -> None:
     present = {path.stem for path in TESTS.glob("test_*.py")}
-    assert sorted(WALL_CLOCK_MODULES - present) == []
+    assert sorted((WALL_CLOCK_MODULES | PROCESS_MODULES) - present) == []

@@ -24,12 +24,22 @@ import numpy as np
 from rehabpm.hardware.canopen.backend import CanopenDrives
 from rehabpm.hardware.canopen.emulator import EmulatedDrive
 from rehabpm.hardware.canopen.statemachine import State
+from rehabpm.hardware.canopen.virtual_bus import FrameSharingVirtualBus
 from rehabpm.twin.twin import Twin
 
-__all__ = ["RATED_TORQUE_NM", "CanopenOnTwin", "DriveBench"]
+__all__ = ["RATED_TORQUE_NM", "CanopenOnTwin", "DriveBench", "virtual_network"]
 
 RATED_TORQUE_NM = 1.0
 """0x6076 of the shipped EDS (1000 mN m): per mille of target torque are of this."""
+
+
+def virtual_network(channel: str) -> canopen.Network:
+    """A ``canopen.Network`` on the in-process virtual bus ``channel``
+    (:class:`~rehabpm.hardware.canopen.virtual_bus.FrameSharingVirtualBus`)."""
+    network = canopen.Network()
+    network.NOTIFIER_CYCLE = 0.02
+    network.bus = FrameSharingVirtualBus(channel=channel)
+    return network.connect()
 
 
 class DriveBench:
@@ -60,9 +70,7 @@ class DriveBench:
         # The watchdog relay closes on a toggle with the amplifiers off: the drives' side
         # of the cabinet is live before the controller enables them.
         twin.dio.write(amplifier_enable=False, watchdog=True)
-        self.network = canopen.Network()
-        self.network.NOTIFIER_CYCLE = 0.02
-        self.network.connect(interface="virtual", channel=self.channel)
+        self.network = virtual_network(self.channel)
         self.drives = [
             EmulatedDrive(
                 node_id, self.network,
@@ -154,8 +162,9 @@ class CanopenOnTwin:
     def __init__(self, twin: Twin, settings, period_s: float) -> None:
         self.bench = DriveBench(twin, tuple(settings.node_ids))
         try:
+            self.network = virtual_network(self.bench.channel)
             self.backend = CanopenDrives(
-                tuple(settings.node_ids), channel=self.bench.channel, interface="virtual",
+                tuple(settings.node_ids), network=self.network,
                 # How long a cycle waits for the drives' answers: a lockstep period is not
                 # held to the wall clock, and a busy machine must not make it a fault.
                 sync_period_s=max(period_s, 0.05), heartbeat_s=settings.heartbeat_s,
@@ -166,6 +175,8 @@ class CanopenOnTwin:
             self.bench.sent = self.backend.dac
             self.backend.start()
         except BaseException:
+            if hasattr(self, "network"):
+                self.network.disconnect()
             self.bench.close()
             raise
 
@@ -187,5 +198,6 @@ class CanopenOnTwin:
             self.backend.close()
         finally:
             self.backend.stop_heartbeat()
+            self.network.disconnect()
             self.bench.apply_to_twin()
             self.bench.close()
