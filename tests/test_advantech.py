@@ -428,10 +428,11 @@ def test_the_optional_routes_refuse_with_one_clear_reason(monkeypatch) -> None:
     assert comedi.available() == (False, "libcomedi not found: install Debian's libcomedi0")
     with pytest.raises(CardError, match="libcomedi not found"):
         comedi.ComediDac()
+    # DAQNavi's Automation.BDaq is not installed here (tests/test_biodaq.py fakes it).
     ok, reason = biodaq.available()
     assert not ok
-    assert reason.startswith("libbiodaq not found")
-    with pytest.raises(CardError, match="libbiodaq not found"):
+    assert reason.startswith("Advantech's DAQNavi Python package Automation.BDaq is not usable")
+    assert reason.endswith("install Advantech DAQNavi for Linux (/opt/advantech)")
+    with pytest.raises(CardError, match=r"Automation\.BDaq is not usable") as refused:
         biodaq.open_cards()
-    monkeypatch.setattr(biodaq.ctypes.util, "find_library", lambda name: "libbiodaq.so")
-    assert biodaq.available() == (False, "libbiodaq found, but " + biodaq.NOT_WRITTEN)
+    assert str(refused.value) == reason

@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from rehabpm.hardware.advantech import comedi
+from rehabpm.hardware.advantech import biodaq, comedi
 from rehabpm.hardware.advantech.ports import find_pci_cards
 from rehabpm.hardware.advantech.registers import (
     ADVANTECH_VENDOR_ID,
@@ -48,6 +48,21 @@ def _can_interfaces(sysfs_net: Path) -> list[str]:
     return found
 
 
+def _daqnavi() -> str:
+    """Whether DAQNavi's Python package and its library are installed (found, not loaded)."""
+    try:
+        package = importlib.util.find_spec("Automation.BDaq") is not None
+    except (ImportError, ValueError):  # no ``Automation`` package at all
+        package = False
+    library = ctypes.util.find_library("biodaq") is not None
+    if package and library:
+        return "Automation.BDaq and libbiodaq found"
+    missing = [
+        name for name, ok in (("Automation.BDaq", package), ("libbiodaq", library)) if not ok
+    ]
+    return f"{' and '.join(missing)} not found: {biodaq.INSTALL}"
+
+
 def survey(
     *, sysfs_pci: str | os.PathLike[str] = "/sys/bus/pci/devices",
     sysfs_net: str | os.PathLike[str] = "/sys/class/net", dev_port: str = "/dev/port",
@@ -67,12 +82,10 @@ def survey(
     ]
     ports = os.path.exists(dev_port) and os.access(dev_port, os.R_OK | os.W_OK)
     comedi_ok, comedi_why = comedi.available()
-    biodaq = ctypes.util.find_library("biodaq") is not None
     notes = (
         f"register route: {dev_port} {'writable' if ports else 'not writable (needs root)'}",
         f"comedi route: {'available' if comedi_ok else comedi_why}",
-        "DAQNavi route: "
-        + ("libbiodaq found (not supported yet)" if biodaq else "libbiodaq not found"),
+        "DAQNavi route: " + _daqnavi(),
     )
     findings.append(Finding("advantech", bool(cards) and ports, tuple(cards) or (
         "no PCI-1720 or PCI-1784 on the PCI bus",), notes))  # fmt: skip
