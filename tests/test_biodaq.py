@@ -438,3 +438,16 @@ def test_load_bdaq_finds_the_controls_in_their_submodules(monkeypatch):
     cards = biodaq.open_cards(dac_range_v=(-5.0, 5.0), decoding="x4")
     assert cards.encoder.counting_type is CountingType.AbPhaseX4
     assert board.ao == [0.0] * 4 and board.do == 0
+
+
+def test_the_runner_and_the_bring_up_open_the_biodaq_route_or_say_what_to_install() -> None:
+    from rehabpm.hardware.backend import hardware_settings
+    from rehabpm.hardware.opening import open_advantech
+
+    settings = hardware_settings({"backend": "advantech", "route": "biodaq"})
+    assert (settings.dac_device, settings.counter_device) == ("PCI-1720,BID#15", "PCI-1784,BID#0")
+    with pytest.raises(CardError, match=r"install Advantech DAQNavi for Linux \(/opt/advantech\)"):
+        open_advantech(settings, dac_range_v=(-5.0, 5.0), decoding="x1")
+    comedi = hardware_settings({"backend": "advantech", "route": "comedi"})
+    with pytest.raises(ValueError, match="'comedi' route is not opened by the runner"):
+        open_advantech(comedi, dac_range_v=(-5.0, 5.0), decoding="x1")

@@ -58,6 +58,10 @@ class AdvantechSettings(BaseModel):
     """Which PCI-1720 (in the order the PCI bus lists them)."""
     counter_index: Annotated[int, Field(ge=0)] = 0
     """Which PCI-1784."""
+    dac_device: str = "PCI-1720,BID#15"
+    """The PCI-1720's DAQNavi description (``route = "biodaq"``; the lab's)."""
+    counter_device: str = "PCI-1784,BID#0"
+    """The PCI-1784's DAQNavi description (``route = "biodaq"``; the lab's)."""
 
 
 class CanopenSettings(BaseModel):

@@ -46,10 +46,12 @@ class OpenedCards:
 def open_advantech(
     settings: AdvantechSettings, *, dac_range_v: tuple[float, float], decoding: object
 ) -> OpenedCards:
-    """The PCI-1720 and PCI-1784 the settings name, through their registers (root).
+    """The PCI-1720 and PCI-1784 the settings name: through their registers (root,
+    ``route = "ports"``), or through Advantech's DAQNavi (``route = "biodaq"``).
 
     Raises:
-        ValueError: another route than ``ports``, or the cards are not on the PCI bus.
+        ValueError: the ``comedi`` route (outputs only), or the cards are not on the PCI bus.
+        CardError: (``biodaq``) DAQNavi is not installed, saying what to install.
     """
     from rehabpm.hardware.advantech.pci1720 import Pci1720Dac
     from rehabpm.hardware.advantech.pci1784 import Pci1784Counter, Pci1784DigitalIO
@@ -60,10 +62,18 @@ def open_advantech(
         PCI1784_DEVICE_ID,
     )
 
+    if settings.route == "biodaq":
+        from rehabpm.hardware.advantech import biodaq
+
+        cards = biodaq.open_cards(
+            dac_device=settings.dac_device, counter_device=settings.counter_device,
+            dac_range_v=dac_range_v, decoding=decoding,
+        )  # fmt: skip
+        return OpenedCards("advantech (DAQNavi)", cards.encoder, cards.dac, cards.dio, cards.close)
     if settings.route != "ports":
         raise ValueError(
             f"advantech: the {settings.route!r} route is not opened by the runner or the "
-            'bring-up yet (route = "ports": the cards\' registers)'
+            'bring-up (route = "ports": the cards\' registers; "biodaq": DAQNavi)'
         )
     dacs = find_pci_cards(ADVANTECH_VENDOR_ID, PCI1720_DEVICE_ID)
     counters = find_pci_cards(ADVANTECH_VENDOR_ID, PCI1784_DEVICE_ID)
