@@ -26,7 +26,7 @@ demo: $(STAMP)
 test: export PYTHONDONTWRITEBYTECODE =
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/python -m pytest -m "not wall_clock" -n 2
+	$(BIN)/python -m pytest -m "not wall_clock" -n 2 --dist worksteal
 	$(BIN)/python -m pytest -m wall_clock
 
 lint: $(STAMP)

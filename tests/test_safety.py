@@ -20,6 +20,8 @@ from rehabpm.paths import PAPER_DEPLOYMENT
 from rehabpm.recording.reader import read_bag
 from rehabpm.rt import FaultKind, RunStatus
 from rehabpm.run import RunHooks, movement_properties, run_deployment
+from test_patient_faults import FAST as PATIENT_FAST
+from test_patient_faults import PATIENT_CASES
 
 REQUIRED = {
     "id", "description", "injected_at_s", "detected_after_s", "reaction", "max_overshoot_m",
@@ -77,10 +79,15 @@ REFUSED = {
 }  # fmt: skip
 
 
+FAST_HERE = [c.id for c in CASES if c.fast and c.id not in PATIENT_CASES]
+"""The fast cases this module runs: the patient's are run, and checked from what they
+recorded, by tests/test_patient_faults.py (running them twice cost 30 s of the suite)."""
+
+
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
     out = tmp_path_factory.mktemp("faults")
-    return run_campaign(out, only_fast=True), out
+    return run_campaign(out, ids=FAST_HERE), out
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +149,7 @@ def test_every_fast_case_passes(campaign):
     results, out = campaign
     stored = json.loads((out / "faults.json").read_text())
     assert stored == json.loads(json.dumps(results, default=str))
-    assert len(results) == sum(c.fast for c in CASES)
+    assert len(results) == len(FAST_HERE) == sum(c.fast for c in CASES) - len(PATIENT_FAST)
     failed = {r["id"]: r["measured"] for r in results if not r["passed"]}
     assert not failed, failed
     for r in results:
