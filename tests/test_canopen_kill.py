@@ -129,7 +129,11 @@ def test_the_runner_drives_canopen_drives_on_a_named_bus(channel, tmp_path) -> N
     from rehabpm.run import run_deployment
 
     path = tmp_path / "paper_on_a_bus.toml"
-    table = f'[hardware]\nbackend = "canopen"\ninterface = "udp_multicast"\nchannel = "{channel}"'
+    # A 0.25 s heartbeat (0.75 s consumer time): a cold start on a loaded machine stalls
+    # the process's threads longer than the default 0.1 s (0.3 s), and the drives would
+    # quick-stop before the first cycle (fail-safe, but not what this test looks at).
+    table = (f'[hardware]\nbackend = "canopen"\ninterface = "udp_multicast"\n'
+             f'channel = "{channel}"\nheartbeat_s = 0.25')  # fmt: skip
     path.write_text(PAPER_DEPLOYMENT.read_text().replace(
         'robot = "paper"', f'robot = "paper"\n\n{table}', 1))  # fmt: skip
     with pytest.raises(DeploymentError, match="talks to real hardware: confirm with"):

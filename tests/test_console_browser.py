@@ -395,10 +395,16 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
     view = tab.get_by_test_id("robot-view")
     before, plots_before = view.screenshot(), plot_pixels(tab)
-    knee_before = counters(tab)["live"]["knee_deg"]
+    knee = [counters(tab)["live"]["knee_deg"]]
     rate_3d_hz, rate_plot_hz = frame_rates(tab)  # and 1 s of motion between the pictures
     after, plots_after = view.screenshot(), plot_pixels(tab)
-    knee_moved = abs(counters(tab)["live"]["knee_deg"] - knee_before)
+    knee.append(counters(tab)["live"]["knee_deg"])
+    # The knee's spread over the second, not the difference of its ends: the two ends
+    # may straddle the turn at 80 deg and read nearly the same angle.
+    for _ in range(3):
+        tab.wait_for_timeout(100)
+        knee.append(counters(tab)["live"]["knee_deg"])
+    knee_moved = max(knee) - min(knee)
     changed = {"robot-view": changed_fraction(pixels(before), pixels(after))}
     for name in PLOTS:
         changed[name] = changed_fraction(plots_before[name], plots_after[name])
@@ -408,7 +414,7 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     expect(tab.get_by_test_id("run-state")).to_have_text("running")
     assert rate_3d_hz >= FRAME_RATE_MIN_HZ
     assert rate_plot_hz >= FRAME_RATE_MIN_HZ
-    assert knee_moved > 0.5  # 10 deg/s, but the pictures may straddle the turn at 80 deg
+    assert knee_moved > 0.5  # 10 deg/s for more than a second
     for name, fraction in changed.items():
         # The 3D view's canvas holds lines only: a change is the robot and the leg moving
         # (0.05 % is some 150 of its pixels); a plot's is its curve and latest value.
