@@ -17,17 +17,16 @@ $(STAMP): $(BIN)/python pyproject.toml
 demo: $(STAMP)
 	$(BIN)/rehabpm experiment paper --out runs/paper
 
-# Tests whose results do not depend on time run on two workers (with them, the ones that
-# only wait for other processes, with timeouts of seconds); those that keep up with the
-# wall clock (real-time loops, latencies, a browser) run after them, alone. Bytecode is
-# cached for the tests even where the environment sets PYTHONDONTWRITEBYTECODE: without
-# it pytest rewrites and compiles every test module again in each of its processes
-# (17 s instead of 7 s per collection here).
+# The wall-clock tests (real-time loops, latencies, a browser) run in the foreground; the
+# tests whose results do not depend on time run at the same time in the background, at the
+# lowest priority, on the CPU the others leave idle (tests/suite.sh). Bytecode is cached
+# for the tests even where the environment sets PYTHONDONTWRITEBYTECODE: without it pytest
+# rewrites and compiles every test module again in each of its processes (17 s instead of
+# 7 s per collection here).
 test: export PYTHONDONTWRITEBYTECODE =
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
-	$(BIN)/python -m pytest -m "not wall_clock" -n 2 --dist worksteal
-	$(BIN)/python -m pytest -m wall_clock
+	bash tests/suite.sh $(BIN)/python
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples
