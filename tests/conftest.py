@@ -60,9 +60,12 @@ WALL_CLOCK_MODULES = frozenset({
     "test_shm",
 })  # fmt: skip
 """Test modules that measure or depend on the wall clock: real-time loops, processes and
-threads that must keep up, sockets, a browser, latency limits. ``make test`` runs them
-after the others, alone on the machine (``-m wall_clock``); the others run on two
-workers (``-m "not wall_clock" -n 2``), since their results do not depend on time.
+threads that must keep up, sockets, a browser, latency limits. ``make test``
+(``tests/suite.sh``) runs them in the foreground at normal priority (``-m wall_clock``);
+the others, whose results do not depend on time, run at the same time in one background
+process at the lowest priority (``nice 19``), on the CPU these leave idle. A test here
+looks only at its own processes and shared-memory segments (their names carry the
+maker's pid), never at the machine's.
 ``tests/test_suite_split.py`` checks that a module using the wall clock is listed here."""
 
 
@@ -76,7 +79,7 @@ PROCESS_MODULES = frozenset({
 })  # fmt: skip
 """Test modules that start other processes, threads or sockets, or use the wall clock, only
 to wait for them, with timeouts of seconds: nothing they assert depends on how fast the
-machine is (no latency, rate or overrun), so they run with the others on two workers.
+machine is (no latency, rate or overrun), so they run with the others in the background.
 ``tests/test_suite_split.py`` checks that a module using the wall clock is in one of the
 two lists."""
 

@@ -37,13 +37,29 @@ from tests_paths import PAPER_PID
 SIDECAR = "rehabpm.recording.sidecar"
 
 
+def _ours(pid: int) -> bool:
+    """``pid`` descends from this process (other test processes may run beside it)."""
+    while pid > 1:
+        if pid == os.getpid():
+            return True
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            return False
+        pid = int(stat.rpartition(")")[2].split()[1])  # the parent's pid
+    return False
+
+
 def _sidecars() -> list[int]:
+    """This process's recorder sidecars (their command line names the module)."""
     found = subprocess.run(["pgrep", "-f", SIDECAR], capture_output=True, text=True)
-    return [int(p) for p in found.stdout.split()]
+    return [int(p) for p in found.stdout.split() if _ours(int(p))]
 
 
 def _shm() -> set[str]:
-    return {n for n in os.listdir("/dev/shm") if n.startswith("rehabpm")}
+    """The shared-memory segments this process made (their names carry its pid)."""
+    mine = f"_{os.getpid()}_"
+    return {n for n in os.listdir("/dev/shm") if n.startswith("rehabpm") and mine in n}
 
 
 def _event(code: FaultCode, t: float, rows: int) -> SafetyEvent:

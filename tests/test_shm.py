@@ -41,7 +41,8 @@ def ring():
 def test_new_names_are_fresh_and_prefixed():
     names = {new_name("tap") for _ in range(100)}
     assert len(names) == 100
-    assert all(n.startswith("rehabpm_tap_") and len(n) == len("rehabpm_tap_") + 8 for n in names)
+    mine = f"rehabpm_tap_{os.getpid()}_"  # the maker's pid, then 8 random hex digits
+    assert all(n.startswith(mine) and len(n) == len(mine) + 8 for n in names)
 
 
 def test_fifo_order_and_counters(ring):

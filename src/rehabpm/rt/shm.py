@@ -27,6 +27,7 @@ The creator owns the segment (``create=True``) and unlinks it at
 
 from __future__ import annotations
 
+import os
 import platform
 import secrets
 from multiprocessing import shared_memory
@@ -101,8 +102,9 @@ def keep_off_cpu(cpu: int | None) -> str:
 
 
 def new_name(prefix: str) -> str:
-    """A fresh segment name (``/dev/shm/<name>``)."""
-    return f"rehabpm_{prefix}_{secrets.token_hex(4)}"
+    """A fresh segment name (``/dev/shm/<name>``): ``rehabpm_<prefix>_<pid>_<random>``, the
+    process that made it named, so a segment left behind tells whose it was."""
+    return f"rehabpm_{prefix}_{os.getpid()}_{secrets.token_hex(4)}"
 
 
 def _attach(name: str, size: int, create: bool) -> shared_memory.SharedMemory:
