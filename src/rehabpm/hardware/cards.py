@@ -68,6 +68,25 @@ class DigitalOutputs:
         """Any brake is released (so not every axis is held)."""
         return any(self.brakes_released)
 
+    def updated(
+        self,
+        *,
+        brake_release: bool | Sequence[bool] | None = None,
+        amplifier_enable: bool | None = None,
+        watchdog: bool | None = None,
+    ) -> DigitalOutputs:
+        """These outputs after ``DigitalIO.write`` with these arguments (None: kept)."""
+        brakes = self.brakes_released
+        if brake_release is not None:
+            brakes = brake_flags(brake_release, len(brakes))
+        return DigitalOutputs(
+            brakes_released=brakes,
+            amplifier_enable=(
+                self.amplifier_enable if amplifier_enable is None else bool(amplifier_enable)
+            ),
+            watchdog=self.watchdog if watchdog is None else bool(watchdog),
+        )
+
 
 @dataclass(frozen=True)
 class DigitalInputs:

@@ -81,7 +81,6 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
-    brake_flags,
     dac_codes_list,
     wrap_count_one,
 )
@@ -354,13 +353,7 @@ class BiodaqDigitalIO:
 
     def output_byte(self) -> int:
         """The output byte of the outputs as last written."""
-        w, out = self.wiring, self._outputs
-        byte = 0
-        for bit, released in zip(w.brake_release_bits, out.brakes_released, strict=True):
-            byte |= (1 << bit) if released else 0
-        byte |= (1 << w.amplifier_enable_bit) if out.amplifier_enable else 0
-        byte |= (1 << w.watchdog_bit) if out.watchdog else 0
-        return byte
+        return self.wiring.output_byte(self._outputs)
 
     def _write_outputs(self) -> None:
         _check(self._do.writeAny(_PORT, 1, [self.output_byte()]), f"{self.device} DO writeAny")
@@ -372,29 +365,15 @@ class BiodaqDigitalIO:
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
-        old = self._outputs
-        brakes = old.brakes_released
-        if brake_release is not None:
-            brakes = brake_flags(brake_release, len(self.wiring.brake_release_bits))
-        self._outputs = DigitalOutputs(
-            brakes_released=brakes,
-            amplifier_enable=(
-                old.amplifier_enable if amplifier_enable is None else bool(amplifier_enable)
-            ),
-            watchdog=old.watchdog if watchdog is None else bool(watchdog),
+        self._outputs = self._outputs.updated(
+            brake_release=brake_release, amplifier_enable=amplifier_enable, watchdog=watchdog
         )
         self._write_outputs()
 
     def read(self) -> DigitalInputs:
         code, data = self._di.readAny(_PORT, 1)
         _check(code, f"{self.device} DI readAny")
-        byte, w = int(data[0]), self.wiring
-        patient = w.patient_stop_bit is not None and not byte >> w.patient_stop_bit & 1
-        return DigitalInputs(
-            emergency_stop=not byte >> w.emergency_stop_bit & 1,
-            watchdog_ok=bool(byte >> w.watchdog_ok_bit & 1),
-            patient_stop=patient,
-        )
+        return self.wiring.inputs(int(data[0]))
 
     def outputs(self) -> DigitalOutputs:
         return self._outputs

@@ -25,7 +25,6 @@ from rehabpm.hardware.cards import (
     DigitalInputs,
     DigitalOutputs,
     IndexLatch,
-    brake_flags,
     wrap_count_one,
 )
 
@@ -161,6 +160,24 @@ class Pci1784Wiring:
         if any(not 4 <= b <= 7 for b in inputs) or len(set(inputs)) != len(inputs):
             raise CardError(f"PCI-1784 wiring {self}: inputs are distinct bits 4-7")
 
+    def output_byte(self, out: DigitalOutputs) -> int:
+        """The output byte that sets ``out``."""
+        byte = 0
+        for bit, released in zip(self.brake_release_bits, out.brakes_released, strict=True):
+            byte |= (1 << bit) if released else 0
+        byte |= (1 << self.amplifier_enable_bit) if out.amplifier_enable else 0
+        byte |= (1 << self.watchdog_bit) if out.watchdog else 0
+        return byte
+
+    def inputs(self, byte: int) -> DigitalInputs:
+        """The inputs an input byte says (a circuit open reads as a stop)."""
+        patient = self.patient_stop_bit is not None and not byte >> self.patient_stop_bit & 1
+        return DigitalInputs(
+            emergency_stop=not byte >> self.emergency_stop_bit & 1,
+            watchdog_ok=bool(byte >> self.watchdog_ok_bit & 1),
+            patient_stop=patient,
+        )
+
 
 class Pci1784DigitalIO:
     """The PCI-1784's digital outputs and inputs (``DigitalIO``), per :class:`Pci1784Wiring`.
@@ -175,13 +192,7 @@ class Pci1784DigitalIO:
         self._write_outputs()
 
     def _write_outputs(self) -> None:
-        w, out = self.wiring, self._outputs
-        byte = 0
-        for bit, released in zip(w.brake_release_bits, out.brakes_released, strict=True):
-            byte |= (1 << bit) if released else 0
-        byte |= (1 << w.amplifier_enable_bit) if out.amplifier_enable else 0
-        byte |= (1 << w.watchdog_bit) if out.watchdog else 0
-        self._ports.write8(PCI1784_DO, byte)
+        self._ports.write8(PCI1784_DO, self.wiring.output_byte(self._outputs))
 
     def write(
         self,
@@ -190,28 +201,13 @@ class Pci1784DigitalIO:
         amplifier_enable: bool | None = None,
         watchdog: bool | None = None,
     ) -> None:
-        old = self._outputs
-        brakes = old.brakes_released
-        if brake_release is not None:
-            brakes = brake_flags(brake_release, len(self.wiring.brake_release_bits))
-        self._outputs = DigitalOutputs(
-            brakes_released=brakes,
-            amplifier_enable=(
-                old.amplifier_enable if amplifier_enable is None else bool(amplifier_enable)
-            ),
-            watchdog=old.watchdog if watchdog is None else bool(watchdog),
+        self._outputs = self._outputs.updated(
+            brake_release=brake_release, amplifier_enable=amplifier_enable, watchdog=watchdog
         )
         self._write_outputs()
 
     def read(self) -> DigitalInputs:
-        byte = self._ports.read8(PCI1784_DI)
-        w = self.wiring
-        patient = w.patient_stop_bit is not None and not byte >> w.patient_stop_bit & 1
-        return DigitalInputs(
-            emergency_stop=not byte >> w.emergency_stop_bit & 1,
-            watchdog_ok=bool(byte >> w.watchdog_ok_bit & 1),
-            patient_stop=patient,
-        )
+        return self.wiring.inputs(self._ports.read8(PCI1784_DI))
 
     def outputs(self) -> DigitalOutputs:
         return self._outputs
