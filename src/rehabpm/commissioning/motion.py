@@ -146,15 +146,6 @@ class AxisServo:
         footplate = cards.force_sensor is not None
         self.dynamics = DynamicsModel(robot, footplate=footplate)
         self.drives = DriveModel.of(robot)
-        self.emf_damping_n_s_per_m = [
-            e / r for e, r in zip(self.drives.emf_v_s_per_m, self.drives.ohm_per_newton,
-                                  strict=True)
-        ]  # fmt: skip
-
-    def inertia_kg(self, q_m: list[float], axis: int) -> float:
-        """The mass ``axis`` moves with the other joints braked, kg (bodies and rotor)."""
-        pose = self.pose(q_m)
-        return self.dynamics.joint_mass_matrix(pose)[axis][axis] + self.drives.armature_kg[axis]
 
     def pose(self, q_m: list[float], guess: list[float] | None = None) -> list[float]:
         """The pose of joints ``q_m`` (forward kinematics from ``guess``, or the home pose)."""
