@@ -51,12 +51,13 @@ from rich.table import Table
 
 from bench_kinematics import machine_info
 from rehabpm.components.recorder import WIDTH
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.recording.writer import RecordingWriter, Serializer
 from rehabpm.rt.handoff import SnapshotRing
 from rehabpm.run import RunHooks, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
-DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"
+DEPLOYMENT = DEPLOYMENTS / "paper_pid.toml"
 DEFAULT_OUT = Path("out/bench/recording.json")
 CASES = ("no recording", "writer thread", "writer process")
 HOG = "while True: pass"

@@ -47,11 +47,12 @@ from rich.console import Console
 from rich.table import Table
 
 from bench_kinematics import machine_info
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
 from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
-DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"
+DEPLOYMENT = DEPLOYMENTS / "paper_pid_ros2.toml"
 PEER = REPO / "tests" / "ros2_peer.py"
 DEFAULT_OUT = Path("out/bench/ros2.json")
 FLOOD_HZ = 10_000.0

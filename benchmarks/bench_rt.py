@@ -54,12 +54,13 @@ from bench_kinematics import machine_info
 from rehabpm.description.mjcf import build_mjcf
 from rehabpm.geometry import robot_file
 from rehabpm.kinematics import inverse_full
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.robot import Robot
 from rehabpm.run import run_deployment
 from rehabpm.twin.physics import Physics
 
 REPO = Path(__file__).resolve().parents[1]
-DEPLOYMENT = REPO / "deployments" / "paper_pid.toml"
+DEPLOYMENT = DEPLOYMENTS / "paper_pid.toml"
 DEFAULT_OUT = Path("out/bench/rt.json")
 TARGETS = {
     "cycle_recording_x": 6.0,

@@ -11,6 +11,7 @@ from pathlib import Path
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
 from rehabpm.ros2.dds import NetworkOptions, participant, ros2_qos
 from rehabpm.ros2.msgs import DiagnosticArray, JointState, dds_topic
@@ -26,7 +27,7 @@ diagnostics = DataReader(
     dp, Topic(dp, dds_topic("/diagnostics"), DiagnosticArray, qos=qos), qos=qos
 )
 
-deployment = load_deployment(REPO / "deployments" / "paper_pid_ros2.toml")
+deployment = load_deployment(DEPLOYMENTS / "paper_pid_ros2.toml")
 bridge = Ros2Bridge(deployment, robot_of(deployment), Ros2Options(rate_hz=50.0))
 run = run_deployment(deployment, duration_s=3.0, realtime=True, attachments=[bridge], record=False)
 

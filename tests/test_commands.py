@@ -11,13 +11,13 @@ from rehabpm.commands import SampledTrajectory, plan_joint_trajectory, plan_pose
 from rehabpm.components.reference import ExternalReference, ReferenceInbox
 from rehabpm.kinematics import forward, inverse, pitch_yaw_from_quaternion
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
+from rehabpm.paths import ROBOTS
 from rehabpm.robot import Robot
 from rehabpm.ros2 import msgs as msg
 from rehabpm.ros2.commands import COMMAND_BYTES, SharedReferenceInbox, joint_waypoints, pose_of
 from rehabpm.rt import Clock, ComponentState
 from rehabpm.rt.shm import SharedBlock, new_name
 from rehabpm.trajectories import CommandLimits, Hold, TrajectoryError
-from tests_paths import REPO
 
 PERIOD_S = 1e-3
 LIMITS = CommandLimits()
@@ -27,7 +27,7 @@ TARGET_B = np.array([-0.01, 0.645, -0.04, -0.05])
 
 @pytest.fixture(scope="module")
 def robot() -> Robot:
-    return Robot.load(REPO / "robots" / "paper.toml")
+    return Robot.load(ROBOTS / "paper.toml")
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from rehabpm.experiments.distributed import launch
-from rehabpm.paths import PAPER_DEPLOYMENT
+from rehabpm.paths import DEPLOYMENTS, PAPER_DEPLOYMENT
 from rehabpm.run import run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
-DISTRIBUTED = REPO / "deployments" / "paper_pid_distributed.toml"
+DISTRIBUTED = DEPLOYMENTS / "paper_pid_distributed.toml"
 SINGLE = PAPER_DEPLOYMENT
 DURATION_S = 18.0  # movement 1 lasts 16 s
 SPEC = tomllib.loads(DISTRIBUTED.read_text())["distributed"]

@@ -13,13 +13,13 @@ from rehabpm.components import REGISTRY
 from rehabpm.distributed.plan import group_deployment, plan_groups, topic_of
 from rehabpm.distributed.remote import HISTORY, RemoteInput
 from rehabpm.experiments.distributed import launch_order
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.rt import Clock, Deployment, DeploymentError, Freshness
 from rehabpm.rt.ports import LatestConnection
 from rehabpm.rt.shm import SharedRing, new_name
 from rehabpm.run import load_deployment
-from tests_paths import REPO
 
-EXAMPLE = REPO / "deployments" / "paper_pid_distributed.toml"
+EXAMPLE = DEPLOYMENTS / "paper_pid_distributed.toml"
 PERIOD_S = 1e-3
 
 

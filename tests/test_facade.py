@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import rehabpm
+from rehabpm.paths import DEPLOYMENTS
 from rehabpm.summary import RunSummary
 from tests_paths import PAPER_PID
 
@@ -65,10 +66,9 @@ def test_a_summary_with_wrong_shapes_is_refused(tmp_path):
 
 def test_the_bundled_paths_are_the_checkout_s():
     from rehabpm.paths import PAPER_DEPLOYMENT, deployment_file
-    from tests_paths import REPO
 
-    assert PAPER_DEPLOYMENT == REPO / "deployments" / "paper_pid.toml"
+    assert PAPER_DEPLOYMENT == DEPLOYMENTS / "paper_pid.toml"
     assert PAPER_DEPLOYMENT.is_file()
-    assert deployment_file("paper_pid_ros2") == REPO / "deployments" / "paper_pid_ros2.toml"
+    assert deployment_file("paper_pid_ros2") == DEPLOYMENTS / "paper_pid_ros2.toml"
     with pytest.raises(FileNotFoundError, match=r"no bundled deployment named 'nope' \(known: "):
         deployment_file("nope")

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from rehabpm.geometry import robot_file
+from rehabpm.paths import ROBOTS
 from rehabpm.robot import Decoding, Inertia, Robot, RobotFileError
 from strategies import assert_within
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_TOML = REPO / "robots" / "paper.toml"
+PAPER_TOML = ROBOTS / "paper.toml"
 AMPLIFIER_LINES = (
     "[amplifier]\n",
     "supply_voltage_v = 24.0\n",
@@ -345,7 +346,7 @@ def test_unknown_based_on_is_refused(tmp_path) -> None:
     message = str(info.value)
     assert message.startswith(f"{path}: based_on: ")
     assert "no bundled robot description named 'nonexistent'" in message
-    assert "nonexistent.toml" in message
+    assert "(known: paper, upv_5p_config1, upv_lab_config1)" in message
 
 
 def test_non_toml_and_missing_files_are_refused(tmp_path) -> None:

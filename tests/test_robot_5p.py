@@ -15,6 +15,7 @@ import pytest
 from rehabpm.geometry import Geometry
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics.jacobian import singularity_indices
+from rehabpm.paths import ROBOTS, TRAJECTORIES
 from rehabpm.robot import Robot
 from rehabpm.trajectories import CommandLimits, TrajectoryError, check_trajectory
 from rehabpm.twin import Twin
@@ -178,11 +179,11 @@ def test_commands_accept_it(robot, tmp_path) -> None:
     result = runner.invoke(app, ["urdf", "--out", str(urdf), "--robot", NAME])
     assert result.exit_code == 0, result.output
     # The committed robots/upv_5p_config1.urdf is this command's output.
-    assert urdf.read_text() == (REPO / "robots" / f"{NAME}.urdf").read_text()
+    assert urdf.read_text() == (ROBOTS / f"{NAME}.urdf").read_text()
 
 
 def test_bundled_ellipse_is_the_published_file() -> None:
-    bundled = REPO / "trajectories" / "upv_labc_ref_cart.txt"
+    bundled = TRAJECTORIES / "upv_labc_ref_cart.txt"
     published = LABC / "ref_cart.txt"
     if not published.is_file():
         pytest.skip(f"the lab's ellipse reference not found at {published}")

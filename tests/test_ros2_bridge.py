@@ -22,7 +22,7 @@ from rehabpm.components.safety_events import SafetyMode
 from rehabpm.description.urdf import build_urdf
 from rehabpm.kinematics import forward, inverse
 from rehabpm.kinematics import quaternion_from_pitch_yaw as pose_quaternion
-from rehabpm.paths import PAPER_DEPLOYMENT
+from rehabpm.paths import DEPLOYMENTS, PAPER_DEPLOYMENT, ROBOTS
 from rehabpm.recording.messages import typestore
 from rehabpm.ros2.bridge import Ros2Bridge, Ros2Options
 from rehabpm.ros2.dds import LOOPBACK_CONFIG_XML, NetworkError, NetworkOptions, cyclone_config_xml
@@ -30,7 +30,7 @@ from rehabpm.rt import DeploymentError
 from rehabpm.run import load_deployment, robot_of, run_deployment
 
 REPO = Path(__file__).resolve().parents[1]
-ROS2_DEPLOYMENT = REPO / "deployments" / "paper_pid_ros2.toml"
+ROS2_DEPLOYMENT = DEPLOYMENTS / "paper_pid_ros2.toml"
 PEER = REPO / "tests" / "ros2_peer.py"
 RATE_HZ = 50.0
 TARGET = (0.01, 0.65, 0.03, 0.02)
@@ -125,7 +125,7 @@ def test_every_urdf_link_is_on_tf_and_every_joint_on_joint_states(session):
     import yourdfpy
 
     _, peer, _, _ = session
-    urdf = yourdfpy.URDF.load(str(REPO / "robots" / "paper.urdf"), load_meshes=False,
+    urdf = yourdfpy.URDF.load(str(ROBOTS / "paper.urdf"), load_meshes=False,
                               build_scene_graph=False)  # fmt: skip
     links = set(urdf.link_map)
     children = {child for _, child in peer["tf_frames"]}
@@ -145,7 +145,7 @@ def test_the_urdf_sent_is_the_robots(session):
     cdr = bytes.fromhex(peer["/robot_description"]["first_cdr_hex"][0])
     received = typestore().deserialize_cdr(cdr, "std_msgs/msg/String").data
     robot = robot_of(load_deployment(ROS2_DEPLOYMENT))
-    assert received == build_urdf(robot) == (REPO / "robots" / "paper.urdf").read_text()
+    assert received == build_urdf(robot) == (ROBOTS / "paper.urdf").read_text()
 
 
 def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(session):
@@ -222,7 +222,7 @@ def test_the_shipped_cyclone_config_is_the_default_and_cyclone_accepts_it():
 
     from cyclonedds.domain import Domain
 
-    path = REPO / "robots" / "cyclonedds_loopback.xml"
+    path = ROBOTS / "cyclonedds_loopback.xml"
     shipped = ET.tostring(ET.parse(path).getroot(), encoding="unicode").replace("\n", "")
     assert ET.canonicalize(shipped) == ET.canonicalize(LOOPBACK_CONFIG_XML)
     Domain(97, f"file://{path}")  # parses and configures (raises on a bad config)
@@ -234,14 +234,14 @@ def test_rehabpm_urdf_writes_the_shipped_file(tmp_path):
     out = tmp_path / "robot.urdf"
     result = CliRunner().invoke(app, ["urdf", "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert out.read_text() == (REPO / "robots" / "paper.urdf").read_text()
+    assert out.read_text() == (ROBOTS / "paper.urdf").read_text()
 
 
 def test_rehabpm_node_refuses_an_unknown_group_and_a_plain_deployment():
     from typer.testing import CliRunner
 
     runner = CliRunner()
-    result = runner.invoke(app, ["node", str(REPO / "deployments" / "paper_pid_distributed.toml"),
+    result = runner.invoke(app, ["node", str(DEPLOYMENTS / "paper_pid_distributed.toml"),
                                  "--group", "nope", "--duration", "1"])  # fmt: skip
     assert result.exit_code != 0 and "no group 'nope'" in result.output
     result = runner.invoke(app, ["node", str(PAPER_DEPLOYMENT),

@@ -35,7 +35,11 @@ from rehabpm.sessions import (
     set_password,
     set_setting,
 )
+from rehabpm.sessions.db import MIGRATIONS
 from rehabpm.sessions.models import Account, Base, PatientRecord
+
+HEAD_REVISION = max(p.name.split("_")[0] for p in (MIGRATIONS / "versions").glob("0*.py"))
+"""The newest migration: each file is ``NNNN_what.py`` with ``revision = "NNNN"``."""
 
 
 @pytest.fixture
@@ -85,7 +89,7 @@ def test_reopening_an_existing_file_keeps_its_data(tmp_path):
         assert patient.created_at.tzinfo is UTC  # aware UTC back from SQLite's text
         with again.engine.connect() as connection:
             version = connection.execute(sa.text("SELECT version_num FROM alembic_version"))
-            assert version.scalar() == "0001"
+            assert version.scalar() == HEAD_REVISION
 
 
 def test_create_false_refuses_a_missing_file_and_a_file_without_the_schema(tmp_path):

@@ -25,9 +25,9 @@ from rehabpm.description.urdf import (
     tf_transforms,
 )
 from rehabpm.kinematics import JOINT_NAMES, Status, inverse_full, limb_frames, transform_f_m
+from rehabpm.paths import ROBOTS as BUNDLED_ROBOTS
 from rehabpm.robot import Robot
 from strategies import assert_within
-from tests_paths import REPO
 
 ROBOTS = ("paper", "upv_lab_config1", "upv_5p_config1")
 REGENERATE = (
@@ -42,12 +42,12 @@ EXPECTED_JOINTS = tuple(f"q{i}{j}" for i in (1, 2, 3) for j in range(1, 7)) + tu
 
 
 def _robot(name: str) -> Robot:
-    return Robot.load(REPO / "robots" / f"{name}.toml")
+    return Robot.load(BUNDLED_ROBOTS / f"{name}.toml")
 
 
 def _urdf(name: str) -> yourdfpy.URDF:
     return yourdfpy.URDF.load(
-        str(REPO / "robots" / f"{name}.urdf"), load_meshes=False, build_scene_graph=True
+        str(BUNDLED_ROBOTS / f"{name}.urdf"), load_meshes=False, build_scene_graph=True
     )
 
 
@@ -84,7 +84,7 @@ def _world(robot: Robot, pose: np.ndarray) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("name", ROBOTS)
 def test_committed_urdf_is_the_generated_one(name: str) -> None:
     text = build_urdf(_robot(name))
-    committed = (REPO / "robots" / f"{name}.urdf").read_bytes()
+    committed = (BUNDLED_ROBOTS / f"{name}.urdf").read_bytes()
     assert committed == text.encode("utf-8"), (
         f"robots/{name}.urdf differs from build_urdf(Robot.load({name!r})); "
         f"regenerate it from the repository root with:\n{REGENERATE}"
@@ -232,7 +232,7 @@ def test_tf_transforms_rejects_a_bad_pose(pose: object) -> None:
 
 
 def test_rviz_config_shows_the_robot_and_tf_in_base() -> None:
-    text = (REPO / "robots" / "rehabpm.rviz").read_text(encoding="utf-8")
+    text = (BUNDLED_ROBOTS / "rehabpm.rviz").read_text(encoding="utf-8")
     assert "    Fixed Frame: base\n" in text
     for display in ("RobotModel", "TF", "Grid"):
         assert f"Class: rviz_default_plugins/{display}\n" in text

@@ -17,13 +17,13 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rehabpm.paths import BundledFileError, robot_file_path
 from rehabpm.schema import Finite, validation_error_text
 
 __all__ = [
@@ -120,17 +120,12 @@ class _RobotFileSpec(BaseModel):
 def robot_file(name: str) -> Path:
     """Path of a bundled robot description, e.g. ``robot_file("paper")``.
 
-    Looks in the repository's ``robots/`` folder (source checkout) and then in
-    the copy an installed wheel carries.
+    A name, never a path: the bundled files are package data (:mod:`rehabpm.paths`).
     """
-    filename = name if name.endswith(".toml") else f"{name}.toml"
-    checkout = Path(__file__).resolve().parents[2] / "robots" / filename
-    if checkout.is_file():
-        return checkout
-    packaged = resources.files("rehabpm") / "robots" / filename
-    if packaged.is_file():
-        return Path(str(packaged))
-    raise GeometryFileError(f"no bundled robot description named {name!r} (looked for {checkout})")
+    try:
+        return robot_file_path(name)
+    except BundledFileError as exc:
+        raise GeometryFileError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- #

@@ -18,7 +18,6 @@ the recording's bag writer) is a :class:`RunHooks`.
 from __future__ import annotations
 
 import json
-import subprocess
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,7 @@ from rehabpm.hardware.backend import (
     hardware_settings,
     is_real,
 )
-from rehabpm.paths import REPO
+from rehabpm.paths import checkout_revision
 from rehabpm.robot import Robot
 from rehabpm.rt import (
     Component,
@@ -158,14 +157,8 @@ def movement_properties(kind: str, **parameters: Any) -> dict:
 
 
 def software_version() -> dict:
-    try:
-        git = subprocess.run(
-            ["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
-            check=True, timeout=10, cwd=REPO,
-        ).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.SubprocessError):
-        git = None
-    return {"rehabpm": __version__, "git": git}
+    """The package's version, and the checkout's git revision when run from one (else None)."""
+    return {"rehabpm": __version__, "git": checkout_revision()}
 
 
 class Attachment(Protocol):

@@ -194,7 +194,8 @@ class SessionRecord(Base):
     started_at: Mapped[datetime] = mapped_column(default=utc_now)
     ended_at: Mapped[datetime | None]
     status: Mapped[str] = mapped_column(String(16))
-    """``running``, ``completed``, ``stopped``, ``fault`` or ``aborted``."""
+    """``running``, ``completed``, ``stopped``, ``refused`` (before motion: the program does
+    not fit the patient, or an exercise's checks refused it), ``fault`` or ``aborted``."""
     settings: Mapped[dict[str, Any]]
     """The robot, seed, realtime, the program as run, the software, the runner's pid."""
     folder: Mapped[str] = mapped_column(String(255))

@@ -40,7 +40,7 @@ from rehabpm.experiments.faults.harness import (
     run_paper,
     stop_then_release,
 )
-from rehabpm.paths import PAPER_DEPLOYMENT, REPO, ROBOTS
+from rehabpm.paths import IMPORT_ROOT, PAPER_DEPLOYMENT, ROBOTS
 from rehabpm.recording.bag import Ros2BagWriter
 from rehabpm.recording.reader import read_bag
 from rehabpm.robot import RobotFileError
@@ -351,7 +351,8 @@ def kill_a_recording_run(out: Path, *, segments: int = 3, timeout_s: float = 60.
 
     Returns whether it was still running when killed (the recording is ``out/recording``).
     """
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    # The child imports the same rehabpm as this process, from a checkout or installed.
+    env = {**os.environ, "PYTHONPATH": str(IMPORT_ROOT)}
     command = [sys.executable, "-m", "rehabpm.cli", "run", str(PAPER_DEPLOYMENT)]
     proc = subprocess.Popen(
         [*command, "--duration", "16", "--out", str(out)], env=env,

@@ -34,7 +34,7 @@ from rehabpm.experiments.faults.harness import (
     first_event,
     injected_outcome,
 )
-from rehabpm.paths import REPO
+from rehabpm.paths import PATIENTS
 from rehabpm.run import RunHooks
 from rehabpm.twin import Twin
 
@@ -54,7 +54,6 @@ __all__ = [
 
 ROBOT = "upv_lab_config1"
 EXERCISE = "knee_flexion_extension"
-PATIENTS = REPO / "patients"
 PATIENT_TRACE_FILE = "patient_trace.npz"
 CATEGORY_1 = frozenset({Reaction.CONTROLLED})
 """Exactly category 1: a controlled stop, not worse."""
