@@ -74,6 +74,7 @@ PROCESS_MODULES = frozenset({
     "test_console_security",
     "test_faults_dask",
     "test_hardware_backend",
+    "test_install",
     "test_sessions_run",
     "test_study_engine",
 })  # fmt: skip
