@@ -20,6 +20,10 @@ the encoder's zero impulse" and "sample on the positive edge", it reports in 0x6
 that a pulse was latched and in 0x60BA the position at that pulse, checked on each SYNC
 (the last pulse in continuous mode, 0x60B8 bit 1; else the first after arming).
 
+The statusword (0x6041) is the state machine's at every read, by SDO as in the TPDOs,
+from boot on (*Switch on disabled*), whatever changed the state (a controlword by SDO or
+RPDO, a lost heartbeat).
+
 Callbacks run on the drive network's receive thread and the heartbeat monitor's thread;
 one lock serialises them.
 """
@@ -114,6 +118,7 @@ class EmulatedDrive:
         self.heartbeat_lost_at_s: float | None = None
         """``time.monotonic()`` when the controller's heartbeat was declared lost."""
         self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
         network.add_node(self.node)
         network.subscribe(0, self._on_nmt)
         network.subscribe(_SYNC_ID, self._on_sync)
@@ -137,7 +142,6 @@ class EmulatedDrive:
             if index == 0x6040:
                 (word,) = struct.unpack("<H", data)
                 self.machine.on_controlword(word)
-                self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
             elif index == 0x1016 and subindex == 1:
                 (entry,) = struct.unpack("<I", data)
                 producer, time_ms = (entry >> 16) & 0x7F, entry & 0xFFFF
@@ -148,6 +152,14 @@ class EmulatedDrive:
             # The LocalNode stores the value only after its callbacks: the command is
             # computed from the incoming bytes.
             self._command_motor(incoming=(index, subindex, data))
+
+    def _on_read(self, index: int, subindex: int, od: object) -> int | None:
+        # The statusword is the state machine's, read when asked: a copy stored on each
+        # change read 0 (the EDS default) from boot until the first controlword.
+        if index == 0x6041:
+            with self._lock:
+                return self.machine.statusword
+        return None
 
     def _store(self, index: int, subindex: int, data: bytes) -> None:
         self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
@@ -193,7 +205,6 @@ class EmulatedDrive:
                 self._store(var.index, var.subindex, data)
                 if var.index == 0x6040:
                     self.machine.on_controlword(struct.unpack("<H", data)[0])
-                    self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
                 elif var.index == 0x60B8:
                     self._set_touch_probe(struct.unpack("<H", data)[0])
             self._command_motor()
@@ -279,7 +290,6 @@ class EmulatedDrive:
             with self._lock:
                 self.heartbeat_lost_at_s = now
                 self.machine.heartbeat_lost(AbortOption(self._value(0x6007)))
-                self._store(0x6041, 0, struct.pack("<H", self.machine.statusword))
                 self._command_motor()
 
     # ------------------------------------------------------------------ the motor
