@@ -70,6 +70,7 @@ maker's pid), never at the machine's.
 
 
 PROCESS_MODULES = frozenset({
+    "test_canopen_raw_frames",
     "test_cli",
     "test_console_security",
     "test_faults_dask",
