@@ -17,12 +17,12 @@ $(STAMP): $(BIN)/python pyproject.toml
 demo: $(STAMP)
 	$(BIN)/rehabpm experiment paper --out runs/paper
 
-# The wall-clock tests (real-time loops, latencies, a browser) run in the foreground; the
-# tests whose results do not depend on time run at the same time in the background, at the
-# lowest priority, on the CPU the others leave idle (tests/suite.sh). Bytecode is cached
-# for the tests even where the environment sets PYTHONDONTWRITEBYTECODE: without it pytest
-# rewrites and compiles every test module again in each of its processes (17 s instead of
-# 7 s per collection here).
+# Ruff first; then the tests whose results do not depend on time on two workers, and after
+# them the wall-clock tests (real-time loops, rates, latencies, a browser) alone, with
+# nothing else of the suite beside them (tests/suite.sh; either part failing fails).
+# Bytecode is cached for the tests even where the environment sets PYTHONDONTWRITEBYTECODE:
+# without it pytest rewrites and compiles every test module again in each of its processes
+# (17 s instead of 7 s per collection here).
 test: export PYTHONDONTWRITEBYTECODE =
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples

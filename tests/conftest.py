@@ -59,13 +59,17 @@ WALL_CLOCK_MODULES = frozenset({
     "test_run",
     "test_shm",
 })  # fmt: skip
-"""Test modules that measure or depend on the wall clock: real-time loops, processes and
-threads that must keep up, sockets, a browser, latency limits. ``make test``
-(``tests/suite.sh``) runs them in the foreground at normal priority (``-m wall_clock``);
-the others, whose results do not depend on time, run at the same time in one background
-process at the lowest priority (``nice 19``), on the CPU these leave idle. A test here
-looks only at its own processes and shared-memory segments (their names carry the
-maker's pid), never at the machine's.
+"""Test modules whose results depend on keeping up with the wall clock: real-time loops,
+processes and threads that must keep up, a rate or a latency asserted, a browser.
+``make test`` (``tests/suite.sh``) runs them alone (``-m wall_clock``, one process, normal
+priority), after the others, with nothing else of the suite beside them.
+
+What such a test may assert: a timing property that is itself the point (a loop keeping
+its period, a bridge's rate, a stop's latency), with a margin measured and written in
+its docstring. What it may not: a state it must catch in time. It holds the state it
+needs (a paused run, a program it ends itself, a step it drives). A test here looks only
+at its own processes and shared-memory segments (their names carry the maker's pid),
+never at the machine's.
 ``tests/test_suite_split.py`` checks that a module using the wall clock is listed here."""
 
 
@@ -81,7 +85,7 @@ PROCESS_MODULES = frozenset({
 })  # fmt: skip
 """Test modules that start other processes, threads or sockets, or use the wall clock, only
 to wait for them, with timeouts of seconds: nothing they assert depends on how fast the
-machine is (no latency, rate or overrun), so they run with the others in the background.
+machine is (no latency, rate or overrun), so they run with the others, on two workers.
 ``tests/test_suite_split.py`` checks that a module using the wall clock is in one of the
 two lists."""
 

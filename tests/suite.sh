@@ -1,20 +1,29 @@
 #!/usr/bin/env bash
-# `make test`: the wall-clock tests (real-time loops, latencies, a browser) in the
-# foreground at normal priority; at the same time, in the background, the tests whose
-# results do not depend on time, on one process at the lowest priority (nice 19), so
-# they only take the CPU time the wall-clock tests leave idle (about 1.3 of this
-# machine's 2 cores: the loops sleep between their periods). Fails if either part fails;
-# the background part's output follows the foreground's.
+# `make test` (after ruff): the suite in two parts, one after the other, so that no
+# wall-clock test ever shares the machine with the rest of the suite.
+#   1. The tests whose results do not depend on time (including PROCESS_MODULES, which
+#      only wait for other processes) on two workers (pytest-xdist, work stealing).
+#   2. The wall-clock tests (real-time loops, rates, latencies, a browser: conftest.py's
+#      WALL_CLOCK_MODULES) alone, in one process at normal priority.
+# The second part runs even when the first fails; both print as they go, and a summary
+# of both follows. Fails when either part fails (or collects nothing).
 set -uo pipefail
 python="$1"
-log="$(mktemp)"
-nice -n 19 "$python" -m pytest -m "not wall_clock" -p no:cacheprovider > "$log" 2>&1 &
-background=$!
-"$python" -m pytest -m wall_clock
-wall=$?
-wait "$background"
+shift
+
+started=$SECONDS
+echo "---- 1/2: the tests whose results do not depend on time (2 workers) ----"
+"$python" -m pytest -m "not wall_clock" -n 2 --dist worksteal "$@"
 independent=$?
-echo "---- the tests whose results do not depend on time (run in the background) ----"
-cat "$log"
-rm -f "$log"
-exit $(( wall != 0 || independent != 0 ))
+independent_s=$(( SECONDS - started ))
+
+started=$SECONDS
+echo "---- 2/2: the wall-clock tests, alone ----"
+"$python" -m pytest -m wall_clock "$@"
+wall=$?
+wall_s=$(( SECONDS - started ))
+
+verdict() { if [ "$1" -eq 0 ]; then echo "passed"; else echo "FAILED (pytest exit $1)"; fi; }
+echo "---- make test: the time-independent tests $(verdict "$independent") in ${independent_s} s;" \
+     "the wall-clock tests $(verdict "$wall") in ${wall_s} s ----"
+exit $(( independent != 0 || wall != 0 ))
