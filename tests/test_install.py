@@ -154,3 +154,17 @@ def test_a_study_of_one_run_runs_from_another_folder(installed, tmp_path) -> Non
     assert (out / "report.html").is_file()
     assert len(study["runs"]) == 1
     assert study["runs"][0]["status"] == "completed"
+
+
+def test_a_bundled_deployment_is_named_without_a_path(installed) -> None:
+    bin_dir, elsewhere, env = installed
+    done = _run([str(bin_dir / "rehabpm"), "inspect", "controllers/upv_5p_config1_labc"],
+                cwd=elsewhere, env=env)  # fmt: skip
+    assert "deployment 'upv_5p_config1_labc'" in done.stdout
+    refused = subprocess.run(
+        [str(bin_dir / "rehabpm"), "inspect", "../paper_pid"], cwd=elsewhere, env=env,
+        capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S,
+    )  # fmt: skip
+    assert refused.returncode == 2
+    message = " ".join(refused.stderr.replace("│", " ").split())  # out of click's box
+    assert "../paper_pid: no such file, and no bundled deployment of that name" in message

@@ -13,6 +13,7 @@ import typer
 from rehabpm.cli.format import (
     DEPLOYMENT_ERRORS,
     EXIT_NOT_CONVERGED,
+    deployment_path,
     errors_to_exit,
     stderr,
     stdout,
@@ -82,7 +83,13 @@ def experiment_paper(
         "runs/paper"
     ),
     deployment: Annotated[
-        Path | None, typer.Option("--deployment", metavar="FILE", help="Default: paper_pid.toml.")
+        Path | None,
+        typer.Option(
+            "--deployment",
+            metavar="FILE",
+            callback=deployment_path,
+            help="A file or a bundled name. Default: paper_pid.",
+        ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the twin's optional noise.")] = 0,
     exercise: Annotated[

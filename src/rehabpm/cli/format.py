@@ -26,6 +26,7 @@ from typer.core import TyperCommand
 
 from rehabpm.geometry import Geometry, GeometryFileError, robot_file
 from rehabpm.kinematics import KinematicsError
+from rehabpm.paths import DEPLOYMENTS, bundled_names
 from rehabpm.robot import Robot
 from rehabpm.rt import DeploymentError, RunError
 
@@ -38,6 +39,7 @@ __all__ = [
     "NumbersCommand",
     "Pose",
     "RobotOption",
+    "deployment_path",
     "errors_to_exit",
     "fixed",
     "load_robot",
@@ -172,6 +174,23 @@ def _robot_path(robot: str | None) -> Path:
                 f"(bundled: {', '.join(_bundled_robots()) or 'none found'})"
             ) from None
     return path
+
+
+def deployment_path(value: Path | None) -> Path | None:
+    """A ``DEPLOYMENT`` argument: a file, or the name of a bundled deployment (``paper_pid``,
+    ``controllers/upv_5p_config1_labc``), so that an installed package runs its own."""
+    if value is None or value.exists() or value.is_absolute() or value.suffix not in ("", ".toml"):
+        return value
+    bundled = (DEPLOYMENTS / value).with_suffix(".toml")
+    if ".." not in value.parts and bundled.is_file():
+        return bundled
+    known = bundled_names(DEPLOYMENTS) + [
+        f"controllers/{name}" for name in bundled_names(DEPLOYMENTS / "controllers")
+    ]
+    raise typer.BadParameter(
+        f"{value}: no such file, and no bundled deployment of that name "
+        f"(bundled: {', '.join(known)})"
+    )
 
 
 def load_robot(robot: str | None) -> tuple[Geometry, Path]:

@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rehabpm.cli.format import (
     DEPLOYMENT_ERRORS,
     EXIT_NOT_CONVERGED,
+    deployment_path,
     errors_to_exit,
     print_error,
     stderr,
@@ -54,7 +55,12 @@ SeedOption = Annotated[int, typer.Option(help="Seed of the twin's optional noise
 
 def run(
     deployment: Annotated[
-        Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")
+        Path,
+        typer.Argument(
+            metavar="DEPLOYMENT",
+            callback=deployment_path,
+            help="Deployment file (TOML), or a bundled deployment's name (paper_pid).",
+        ),
     ],
     duration: Annotated[
         float, typer.Option("--duration", help="Run time, s (simulated or wall).")
@@ -189,7 +195,12 @@ def _print_distributed(outcome: DistributedRun) -> None:
 
 def node(
     deployment: Annotated[
-        Path, typer.Argument(metavar="DEPLOYMENT", help="A deployment with [distributed] groups.")
+        Path,
+        typer.Argument(
+            metavar="DEPLOYMENT",
+            callback=deployment_path,
+            help="A deployment with [distributed] groups (a file, or a bundled name).",
+        ),
     ],
     group: Annotated[str, typer.Option("--group", help="Which group to run in this process.")],
     duration: Annotated[float, typer.Option("--duration", help="Run time, s (wall).")] = 20.0,
@@ -297,7 +308,12 @@ def print_run_summary(summary: RunSummary, out: Path | None) -> None:
 
 def inspect(
     deployment: Annotated[
-        Path, typer.Argument(metavar="DEPLOYMENT", help="Deployment file (TOML).")
+        Path,
+        typer.Argument(
+            metavar="DEPLOYMENT",
+            callback=deployment_path,
+            help="Deployment file (TOML), or a bundled deployment's name (paper_pid).",
+        ),
     ],
     dot: Annotated[bool, typer.Option("--dot", help="Print a Graphviz diagram instead.")] = False,
 ) -> None:
