@@ -23,7 +23,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from rehabpm.cli.format import DEPLOYMENT_ERRORS, errors_to_exit, stdout
+from rehabpm.cli.format import DEPLOYMENT_ERRORS, deployment_path, errors_to_exit, stdout
 
 __all__ = ["hardware_app"]
 
@@ -46,7 +46,13 @@ def list_hardware() -> None:
 
 
 DeploymentOption = Annotated[
-    Path, typer.Option("--deployment", metavar="FILE", help="Names the robot and hardware.")
+    Path,
+    typer.Option(
+        "--deployment",
+        metavar="FILE",
+        callback=deployment_path,
+        help="Names the robot and hardware (a file, or a bundled name: paper_pid).",
+    ),
 ]
 RealOption = Annotated[
     bool,
