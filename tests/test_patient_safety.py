@@ -66,9 +66,9 @@ def robot() -> Robot:
 class Bench:
     """``PatientSafety`` with its inputs written by the test, cycle by cycle."""
 
-    def __init__(self, robot: Robot, **properties) -> None:
+    def __init__(self, robot: Robot, *, leg: LinearLeg | None = None, **properties) -> None:
         self.clock = Clock(PERIOD_S)
-        self.leg = LinearLeg()
+        self.leg = LinearLeg() if leg is None else leg
         self.safety = PatientSafety("patient", properties)
         self.inputs = {}
         for name, port in self.safety.input_ports.items():
@@ -245,11 +245,50 @@ def test_beyond_a_range_limit_by_more_than_the_tolerance_is_a_protective_fault(r
     assert bench.fault == FaultCode.RANGE_OF_MOTION
     assert "2.0 deg" in bench.safety.fault_messages[FaultCode.RANGE_OF_MOTION]
     assert REACTIONS[FaultCode.RANGE_OF_MOTION] is Reaction.PROTECTIVE
-    # A pose the leg does not fit is a range fault too.
-    bench2 = Bench(robot)
-    bench2.step(pose=[0.0, 0.95, 0.0, 0.0])
-    assert bench2.fault == FaultCode.RANGE_OF_MOTION
-    assert "does not fit" in bench2.safety.fault_messages[FaultCode.RANGE_OF_MOTION]
+
+
+def test_a_pose_the_leg_does_not_fit_is_a_controlled_leg_unreachable_fault(robot):
+    # Issue 25: a leg pushed out of reach is a named fault (it was RANGE_OF_MOTION), never
+    # an exception out of the cycle, also where its finite differences leave the leg.
+    bench = Bench(robot)
+    bench.step(pose=[0.0, 0.95, 0.0, 0.0])
+    assert bench.fault == FaultCode.LEG_UNREACHABLE
+    assert "does not fit" in bench.safety.fault_messages[FaultCode.LEG_UNREACHABLE]
+    assert REACTIONS[FaultCode.LEG_UNREACHABLE] is Reaction.CONTROLLED
+    assert bench.out("hold")[0] == 1.0
+
+
+class ShortLeg(LinearLeg):
+    """The fake leg reaching only to z = 0.735: inside the knee's 5 deg margin (the knee
+    is 1.15 rad there, its limit 1.2 rad)."""
+
+    def angles(self, pose: list[float]) -> list[float]:
+        if pose[1] > 0.735:
+            raise ValueError("the leg is not that long")
+        return super().angles(pose)
+
+
+class KnifeEdgeLeg(LinearLeg):
+    """A fake leg that fits one z only: both finite-difference steps in z leave it."""
+
+    def angles(self, pose: list[float]) -> list[float]:
+        if pose[1] != 0.735:
+            raise ValueError("the leg fits only at z = 0.735")
+        return super().angles(pose)
+
+
+def test_at_the_edge_of_the_legs_reach_the_range_check_blocks_and_does_not_raise(robot):
+    # The gradient's forward step in z leaves the leg; the backward one is used.
+    bench = Bench(robot, leg=ShortLeg())
+    bench.step(pose=[0.0, 0.735 - 0.5e-5, 0.0, 0.0])
+    assert bench.fault == 0
+    np.testing.assert_array_equal(bench.out("blocked"), [-1.0, 1.0, 0.0, 0.0])
+    # Both steps leave it (before issue 25 the second step raised out of the cycle): that
+    # axis blocks nothing, and the cycle goes on.
+    edge = Bench(robot, leg=KnifeEdgeLeg())
+    edge.step(pose=[0.0, 0.735, 0.0, 0.0])
+    assert edge.fault == 0
+    assert edge.safety.state.value == "Running"
 
 
 @pytest.mark.parametrize(

@@ -4,17 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from rehabpm.components._common import NO_DATA, joints_port, pose_port
-from rehabpm.kinematics import KinematicsError, inverse, inverse_one
+from rehabpm.components._common import NO_DATA, FaultOutput, fault_port, joints_port, pose_port
+from rehabpm.components.safety_events import FaultCode
+from rehabpm.kinematics import InvalidInputError, KinematicsError, inverse, inverse_one
 from rehabpm.rt import Component, Freshness
 
 
 class InverseKinematics(Component):
     """``q_ref = inverse(pose_ref)``. An unreachable or invalid pose: hold the last ``q_ref``
-    (no new sample) and go to RunTimeError with the reason."""
+    (no new sample), report ``REFERENCE_UNREACHABLE`` (``REFERENCE_NOT_FINITE`` for a value
+    that is not a number) on ``fault`` for the safety monitor's ``ik_fault`` input (a
+    protective stop), and go to RunTimeError with the reason."""
 
     inputs = (pose_port("pose_ref"),)
-    outputs = (joints_port("q_ref", "m", "joint reference (q13, q23, q33, q42)"),)
+    outputs = (
+        joints_port("q_ref", "m", "joint reference (q13, q23, q33, q42)"),
+        fault_port(),
+    )
     requires = ("robot",)
 
     def configure_hook(self) -> bool:
@@ -22,6 +28,11 @@ class InverseKinematics(Component):
         self._in = self.input("pose_ref")
         self._read = self._in.reader()
         self._out = self.output("q_ref")
+        self._fault = FaultOutput(self.output("fault"), self.resources.get("safety_log"))
+        return True
+
+    def start_hook(self) -> bool:
+        self._fault.start()
         return True
 
     def update_hook(self) -> None:
@@ -32,12 +43,19 @@ class InverseKinematics(Component):
         try:
             q = inverse_one(self._geometry, x, z, pitch, yaw)
         except KinematicsError as exc:
+            code = (
+                FaultCode.REFERENCE_NOT_FINITE
+                if isinstance(exc, InvalidInputError)
+                else FaultCode.REFERENCE_UNREACHABLE
+            )
+            self._fault.report(code, str(exc))
             self.error(str(exc))
             return
         self._out.write(q)
 
     def error_hook(self) -> None:
-        # Leave RunTimeError by itself once the reference is reachable again.
+        # Leave RunTimeError by itself once the reference is reachable again (the fault
+        # stays reported: the monitor's stop is latched).
         fresh, pose = self._in.read()
         if fresh is Freshness.NEW and np.all(np.isfinite(pose)):
             try:

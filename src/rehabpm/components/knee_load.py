@@ -17,13 +17,22 @@ Each cycle, from the measured pose and the force sensor's wrench:
    filters every cycle).
 
 The resource ``leg_model`` is a :class:`rehabpm.patient.loop.LegModel`.
+
+It never raises out of its cycle (issue 25): a measured pose the leg cannot reach (the
+ankle farther from the hip than the leg is long) reports ``LEG_UNREACHABLE`` on
+``fault``, an estimate that is not a number ``ESTIMATE_NOT_FINITE`` (the safety
+monitor's ``knee_fault``: a controlled stop); the sample is skipped and the last estimate
+kept, and the estimate resumes with the next pose the leg fits.
 """
 
 from __future__ import annotations
 
+import math
+
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import NEW, NO_DATA, pose_port
+from rehabpm.components._common import NEW, NO_DATA, FaultOutput, fault_port, pose_port
+from rehabpm.components.safety_events import FaultCode
 from rehabpm.kinematics import rotate_f_m_one
 from rehabpm.rt import Component, PortSpec
 from rehabpm.schema import Positive
@@ -47,6 +56,7 @@ class KneeLoad(Component):
         PortSpec("knee_load", (6,), "float64", "N,N,N,N m,N m,N m",
                  doc="the thigh's wrench on the shank at the knee, shank frame"),
         PortSpec("leg_angles", (4,), "float64", "rad", doc="hip, knee, knee rotation, ankle"),
+        fault_port(),
     )  # fmt: skip
     Properties = KneeLoadProperties
     requires = ("clock", "leg_model")
@@ -67,13 +77,22 @@ class KneeLoad(Component):
         self._read_angles = self.input("leg_angles_in").reader()
         self._out_load = self.output("knee_load")
         self._out_angles = self.output("leg_angles")
+        self._fault = FaultOutput(self.output("fault"), self.resources.get("safety_log"))
         return True
 
     def start_hook(self) -> bool:
         self._last = None
         self._rate = [0.0] * 4
         self._acc = [0.0] * 4
+        self._fault.start()
         return True
+
+    def _unreachable(self, pose: list[float], exc: ValueError) -> None:
+        self._fault.report(
+            FaultCode.LEG_UNREACHABLE,
+            f"{self.name}: the measured pose {[round(v, 4) for v in pose]} does not fit the "
+            f"leg: {exc}",
+        )
 
     def update_hook(self) -> None:
         read_wrench, read_pose = self._reads
@@ -89,7 +108,7 @@ class KneeLoad(Component):
             try:
                 angles = self._leg.angles(pose)
             except ValueError as exc:
-                self.error(f"leg model: {exc}")
+                self._unreachable(pose, exc)
                 return
         self._out_angles.write(angles)
         rate, acc, beta, T = self._rate, self._acc, self._beta, self._T
@@ -118,5 +137,16 @@ class KneeLoad(Component):
             gx, gy, gz,
             -mx + dy * gz - dz * gy, -my + dz * gx - dx * gz, -mz + dx * gy - dy * gx,
         )  # fmt: skip
-        load = self._leg.knee_load(pose, rate, acc, on_foot)
+        try:
+            load = self._leg.knee_load(pose, rate, acc, on_foot)
+        except ValueError as exc:  # the leg model's LegUnreachableError
+            self._unreachable(pose, exc)
+            return
+        if not math.isfinite(sum(load)):
+            self._fault.report(
+                FaultCode.ESTIMATE_NOT_FINITE,
+                f"{self.name}: knee load {list(load)} at pose {[round(v, 4) for v in pose]}, "
+                f"rates {[round(v, 4) for v in rate]}",
+            )
+            return
         self._out_load.write(load)

@@ -35,8 +35,10 @@ c. **Range of motion** from the measured pose through the ``leg_model``
    derivative ``d angle / d pose`` moves the angle towards it are ``blocked``
    (+1: motion towards + forbidden, -1: towards -); moving towards the limit
    also asks ``hold``. The derivative is computed only near a limit. Beyond
-   a limit by more than ``rom_tolerance_deg``, or a pose the leg does not fit
-   (``angles`` raises ``ValueError``): ``RANGE_OF_MOTION``.
+   a limit by more than ``rom_tolerance_deg``: ``RANGE_OF_MOTION``. A measured pose
+   the leg does not fit (``angles`` raises ``ValueError``: the ankle out of the leg's
+   reach): ``LEG_UNREACHABLE`` (a controlled stop: the leg model and the platform
+   disagree, so these checks are blind).
 d. **The force sensor**: a status with a flag of ``FAULTY`` (``SILENT``,
    ``SATURATED``, ``SENSOR_ERROR``; ``NOT_STARTED`` after
    ``sensor_startup_s``), a non-finite wrench, a wrench bit-identical on more
@@ -180,6 +182,7 @@ class PatientSafety(Component):
         T = self._clock.period_s
         self._T = T
         leg = self.resources["leg_model"]
+        self._log = self.resources.get("safety_log")
         self._angles_of = leg.angles
         self._min = [float(x) for x in leg.min_rad]
         self._max = [float(x) for x in leg.max_rad]
@@ -249,6 +252,8 @@ class PatientSafety(Component):
             return
         self._raised.add(code)
         self.fault_messages[code] = message
+        if self._log is not None:  # the monitor's event carries the numbers
+            self._log.report(code, message)
         self._pending.append(code)
 
     # -- the cycle --------------------------------------------------------------- #
@@ -437,7 +442,10 @@ class PatientSafety(Component):
         try:
             angles = self._angles_of(pose)
         except ValueError as exc:
-            self._raise(FaultCode.RANGE_OF_MOTION, f"the pose {pose} does not fit the leg: {exc}")
+            self._raise(
+                FaultCode.LEG_UNREACHABLE,
+                f"the measured pose {[round(v, 4) for v in pose]} does not fit the leg: {exc}",
+            )
             self._rom_hold = True
             return
         self._angles = angles = [float(a) for a in angles]
@@ -497,8 +505,14 @@ class PatientSafety(Component):
                 column = [(moved[i] - angles[i]) / _FD_STEP for i in range(4)]
             except ValueError:
                 shifted[j] = pose[j] - _FD_STEP
-                moved = self._angles_of(shifted)
-                column = [(angles[i] - moved[i]) / _FD_STEP for i in range(4)]
+                try:
+                    moved = self._angles_of(shifted)
+                    column = [(angles[i] - moved[i]) / _FD_STEP for i in range(4)]
+                except ValueError:
+                    # Out of the leg's reach both ways: this axis moves no angle it can
+                    # tell (never raise out of the cycle; the next pose that does not fit
+                    # is LEG_UNREACHABLE).
+                    column = [0.0, 0.0, 0.0, 0.0]
             columns.append(column)
         return [[columns[j][i] for j in range(4)] for i in range(4)]
 

@@ -6,8 +6,11 @@ robot's home pose (where the counters were zeroed). The interaction
 components (force sensing, the patient's safety, the knee-load estimate) use
 it: they need where the footplate *is*, not where it was asked to be.
 
-A sample that does not converge holds the last pose and goes to RunTimeError
-(the safety monitor judges the joints themselves).
+A sample that does not converge holds the last pose, reports
+``ESTIMATE_NOT_FINITE`` on ``fault`` (the safety monitor's ``pose_fault``: a
+controlled stop, since what the interaction judges on is unknown) and goes to
+RunTimeError; non-finite joints hold it too, with no report of its own (the
+safety monitor judges the joints themselves: ``SENSOR_NOT_FINITE``).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from rehabpm.components._common import NO_DATA, joints_port, pose_port
+from rehabpm.components._common import NO_DATA, FaultOutput, fault_port, joints_port, pose_port
+from rehabpm.components.safety_events import FaultCode
 from rehabpm.kinematics import forward_one
 from rehabpm.rt import Component
 from rehabpm.schema import Finite4
@@ -33,7 +37,7 @@ class PoseEstimationProperties(BaseModel):
 
 class PoseEstimation(Component):
     inputs = (joints_port("q", "m"),)
-    outputs = (pose_port("pose", "measured platform pose (x, z, pitch, yaw)"),)
+    outputs = (pose_port("pose", "measured platform pose (x, z, pitch, yaw)"), fault_port())
     Properties = PoseEstimationProperties
     requires = ("robot",)
 
@@ -44,11 +48,13 @@ class PoseEstimation(Component):
         self._start = list(geometry.home_pose if start is None else start)
         self._read = self.input("q").reader()
         self._out = self.output("pose")
+        self._fault = FaultOutput(self.output("fault"), self.resources.get("safety_log"))
         return True
 
     def start_hook(self) -> bool:
         self._pose = list(self._start)
         self._q_last = None
+        self._fault.start()
         return True
 
     def _solve(self, q: list[float]) -> str | None:
@@ -59,8 +65,10 @@ class PoseEstimation(Component):
         if not math.isfinite(sum(q)):
             return f"non-finite joints {q}; pose held"
         pose = forward_one(self._geometry, q, self._pose, TOLERANCE_M)
-        if pose is None:
-            return f"forward kinematics did not converge at q = {q}; pose held"
+        if pose is None or not math.isfinite(sum(pose)):
+            reason = f"forward kinematics did not converge at q = {q}; pose held"
+            self._fault.report(FaultCode.ESTIMATE_NOT_FINITE, f"{self.name}: {reason}")
+            return reason
         self._pose = list(pose)
         self._q_last = q
         self._out.write(self._pose)

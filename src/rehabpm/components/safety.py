@@ -7,6 +7,8 @@ It sits in the loop between the inverse kinematics and the PID::
     pid.u -(delayed)-> SafetyMonitor.u           (the last command, for plausibility checks)
     patient.fault -> SafetyMonitor.patient_fault (optional: PatientSafety's FaultCode, 0: none)
     operator.fault -> SafetyMonitor.operator_fault (optional: OperatorLink's FaultCode, 0: none)
+    ik.fault, pose.fault, knee.fault -> ik_fault, pose_fault, knee_fault (optional: the
+        loop's estimates, a FaultCode where one meets a pose it cannot solve, 0: none)
 
 Every cycle it checks the inputs and the hardware signals it can read (the
 emergency-stop input, the patient's stop button, the motor currents) and
@@ -151,6 +153,24 @@ class SafetyMonitor(Component):
             required=False,
             doc="a FaultCode from the operator's console (OperatorLink.fault), 0: none",
         ),
+        PortSpec(
+            "ik_fault",
+            (1,),
+            required=False,
+            doc="a FaultCode from the inverse kinematics (InverseKinematics.fault), 0: none",
+        ),
+        PortSpec(
+            "pose_fault",
+            (1,),
+            required=False,
+            doc="a FaultCode from the pose estimate (PoseEstimation.fault), 0: none",
+        ),
+        PortSpec(
+            "knee_fault",
+            (1,),
+            required=False,
+            doc="a FaultCode from the knee-load estimate (KneeLoad.fault), 0: none",
+        ),
     )
     outputs = (
         joints_port("q_ref_safe", "m", "the reference the PID follows (held while stopping)"),
@@ -225,6 +245,17 @@ class SafetyMonitor(Component):
         operator = self.input("operator_fault")
         self._read_operator = operator.reader() if operator.connection is not None else None
         self._operator_link = self.resources.get("operator_link")
+        # The loop's estimates (issue 25): a component that meets a pose it cannot solve
+        # reports a code here instead of raising out of its cycle; unconnected: not read.
+        self._estimate_faults = tuple(
+            (self.input(name).reader(), source)
+            for name, source in (
+                ("ik_fault", "inverse kinematics"),
+                ("pose_fault", "pose estimate"),
+                ("knee_fault", "knee load"),
+            )
+            if self.input(name).connection is not None
+        )
         self._out_ref = self.output("q_ref_safe")
         self._out_enable = self.output("enable")
         self._out_mode = self.output("mode")
@@ -339,6 +370,8 @@ class SafetyMonitor(Component):
             self._check_code(self._read_patient, "patient safety", self._patient_safety)
         if self._read_operator is not None:
             self._check_code(self._read_operator, "operator", self._operator_link)
+        for read, source in self._estimate_faults:
+            self._check_code(read, source, None)
         if not inputs.watchdog_ok and self.mode is not STOPPED:
             self._fault(FaultCode.DRIVE_POWER_LOST, "watchdog relay open: drives unpowered")
         self._act(q, v, q_ref if ref_ok else None, now, p)
@@ -464,7 +497,8 @@ class SafetyMonitor(Component):
     def _check_code(self, read, source: str, reporter) -> None:
         """A fault input: a :class:`FaultCode` number (0: none) from ``source``, whose
         component ``reporter`` (a resource, may be ``None``) keeps the messages with the
-        numbers in ``fault_messages``."""
+        numbers in ``fault_messages``; without it, what the component reported to the
+        safety log (:meth:`SafetyLog.report`)."""
         fp, value = read()
         if fp is NO_DATA:
             return
@@ -480,8 +514,8 @@ class SafetyMonitor(Component):
         if code in self._logged:
             return
         message = f"{source}: {code.name}"
-        details = getattr(reporter, "fault_messages", None)
-        if details and code in details:
+        details = getattr(reporter, "fault_messages", None) or self._log.reports
+        if code in details:
             message = f"{message}: {details[code]}"
         self._fault(code, message)
 

@@ -74,6 +74,9 @@ class FaultCode(IntEnum):
     FORCE_SENSOR = 25
     OPERATOR_STOP = 26
     OPERATOR_LOST = 27
+    LEG_UNREACHABLE = 28
+    REFERENCE_UNREACHABLE = 29
+    ESTIMATE_NOT_FINITE = 30
 
 
 REACTIONS = {
@@ -107,6 +110,17 @@ REACTIONS = {
     # operator's e-stop; a lost operator is a robot without supervision but in order.
     FaultCode.OPERATOR_STOP: Reaction.CONTROLLED,
     FaultCode.OPERATOR_LOST: Reaction.PROTECTIVE,
+    # The loop's own estimates (issue 25: no exercise ends in a component's exception).
+    # The measured pose out of the leg's reach: the leg model and the platform disagree
+    # (the seat or the strap moved, or the platform was pushed through its brakes), so the
+    # patient's checks are blind; the robot itself is fine: a controlled stop.
+    FaultCode.LEG_UNREACHABLE: Reaction.CONTROLLED,
+    # A pose reference the inverse kinematics refuses: the reference is wrong, the robot is
+    # fine: hold the last safe reference with power on.
+    FaultCode.REFERENCE_UNREACHABLE: Reaction.PROTECTIVE,
+    # The measured pose or the knee-load estimate not a number (forward kinematics that did
+    # not converge): what the interaction judges on is unknown: a controlled stop.
+    FaultCode.ESTIMATE_NOT_FINITE: Reaction.CONTROLLED,
 }
 
 """The reaction to each fault (docs/safety.md says why)."""
@@ -192,6 +206,14 @@ class SafetyLog:
 
     def __init__(self) -> None:
         self.events: list[SafetyEvent] = []
+        self.reports: dict[FaultCode, str] = {}
+        """What the loop's components say when they report a fault code through a fault
+        port (:meth:`report`): the monitor appends it, with its numbers, to the event."""
+
+    def report(self, code: FaultCode, message: str) -> None:
+        """A component's fault ``code`` with the ``message`` that gives its numbers (the
+        first one per code is kept; called once per fault, never per cycle)."""
+        self.reports.setdefault(code, message)
 
     def to_dict(self) -> list[dict]:
         return [e.to_dict() for e in self.events]
