@@ -60,6 +60,7 @@ def main() -> None:
     result["tf_frames"] = []
     result["diagnostic_names"] = []
     result["diagnostic_messages"] = []
+    result["bridge_published"] = []  # [states published, stamp of the last] per diagnostic
     result["joint_names"] = []
     result["commands_sent"] = 0
     sent = False
@@ -139,6 +140,11 @@ def _take(readers, result) -> None:
                         result["diagnostic_names"].append(status.name)
                     if status.name == "rehabpm: command refused":
                         result["diagnostic_messages"].append(status.message)
+                    if status.name == "rehabpm: ros2 bridge":
+                        values = {v.key: v.value for v in status.values}
+                        result["bridge_published"].append(
+                            [int(values["states_published"]), int(values["last_state_stamp_ns"])]
+                        )
             if topic == "/platform_pose":
                 p = sample.pose.position
                 o = sample.pose.orientation

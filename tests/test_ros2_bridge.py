@@ -76,21 +76,44 @@ def session(tmp_path_factory):
     return run, json.loads(out.read_text()), geometry, q_target
 
 
-def test_a_separate_process_receives_joint_states_at_the_configured_rate(session):
+def test_a_separate_process_receives_every_joint_state_the_bridge_published(session):
+    """Delivery, judged by what the bridge says it published, not by a rate: each of its
+    diagnostics gives its count of states and the stamp of the last one, so the states
+    published between two diagnostics are known, and every one must have arrived."""
     run, peer, _, _ = session
-    stamps = np.array(peer["/joint_states"]["stamps_ns"], dtype=float) / 1e9
-    assert stamps.size > 100
-    assert np.all(np.diff(stamps) > 0)  # in order, no duplicates
-    span = stamps[-1] - stamps[0]
-    rate = (stamps.size - 1) / span
-    # Every state the bridge published over that span arrived: >= 95 % of 50 Hz.
-    assert rate >= 0.95 * RATE_HZ, f"received {rate:.1f} Hz of {RATE_HZ}"
+    stamps_ns = np.array(peer["/joint_states"]["stamps_ns"], dtype=np.int64)
+    assert stamps_ns.size > 100
+    assert np.all(np.diff(stamps_ns) > 0)  # in order, no duplicates
+    # The diagnostics whose last state the peer had received by its end (the topics are
+    # two readers: a diagnostic may come in before the state published just before it).
+    told = [(n, s) for n, s in peer["bridge_published"] if 0 < s <= stamps_ns[-1]]
+    assert len(told) >= 4, peer["bridge_published"]
+    (n_first, s_first), (n_last, s_last) = told[0], told[-1]
+    between = np.count_nonzero((stamps_ns > s_first) & (stamps_ns <= s_last))
+    print(f"ros2: {between} states received of the {n_last - n_first} published over "
+          f"{(s_last - s_first) / 1e9:.2f} s")  # fmt: skip
+    assert s_last - s_first >= 3e9  # seconds of the run, not a moment
+    assert between == n_last - n_first
     bridge = run.summary.attachments["ros2"]
     assert bridge["error"] is None
     assert bridge["rows_dropped"] == 0
     # The peer listened for 6.5 s of the 7.5 s run: it got at most what was published.
     assert peer["/joint_states"]["count"] <= bridge["published"]["/joint_states"]
-    assert peer["/joint_states"]["count"] >= 0.95 * RATE_HZ * 6.5
+
+
+def test_the_bridge_publishes_joint_states_at_the_configured_rate(session):
+    """A timing property of the bridge's process (it publishes every 1/rate_hz while the
+    loop runs): judged by the bridge's own count over its publishing span, in this
+    module alone (``WALL_CLOCK_MODULES``). Measured here, idle: 49.9-50.0 Hz of 50 (the
+    limit, 95 %, leaves 2.4 Hz); while every core ran a CPU-bound process at nice 19:
+    49.9 Hz."""
+    run, _, _, _ = session
+    bridge = run.summary.attachments["ros2"]
+    rate_hz = bridge["joint_states_rate_hz"]
+    print(f"ros2: the bridge published /joint_states at {rate_hz:.2f} Hz of {RATE_HZ}, "
+          f"{bridge['publish_late']} times far behind")  # fmt: skip
+    assert rate_hz >= 0.95 * RATE_HZ, f"published at {rate_hz:.1f} Hz of {RATE_HZ}"
+    assert bridge["publish_late"] == 0
 
 
 def test_messages_decode_with_the_ros2_jazzy_typestore(session):

@@ -72,6 +72,7 @@ class Ros2BridgeSidecar(SidecarProcess):
         self.wall_minus_monotonic_ns = time.time_ns() - time.monotonic_ns()
         self.last_status: dict = {}
         self._last_row_s = -math.inf
+        self._last_state_stamp_ns = 0
 
     def _writers(self) -> None:
         dp = participant(self.network)
@@ -181,6 +182,7 @@ class Ros2BridgeSidecar(SidecarProcess):
             return
         pose = np.asarray(result.pose, dtype=float)
         header = msg.Header(stamp=self._stamp(t_row), frame_id=FRAME_ID)
+        self._last_state_stamp_ns = header.stamp.sec * 10**9 + header.stamp.nanosec
         _, positions = joint_positions(self.geometry, pose)
         velocities = np.zeros_like(positions)
         if np.all(np.isfinite(v)):
@@ -259,7 +261,11 @@ class Ros2BridgeSidecar(SidecarProcess):
             level=msg.DIAGNOSTIC_WARN if self.ring.dropped else msg.DIAGNOSTIC_OK,
             name="rehabpm: ros2 bridge", hardware_id=hardware,
             message=f"{self.counts['/joint_states']} states published",
-            values=[kv("rows_dropped", str(self.ring.dropped)),
+            # With the count, the stamp of the last state published: a subscriber can
+            # check that it received every state published between two diagnostics.
+            values=[kv("states_published", str(self.counts["/joint_states"])),
+                    kv("last_state_stamp_ns", str(self._last_state_stamp_ns)),
+                    kv("rows_dropped", str(self.ring.dropped)),
                     kv("publish_late", str(self.publish_late)),
                     *(kv(f"commands_{k}", str(c[k])) for k in ("received", "accepted", "refused")),
                     kv("commands_adopted", str(int(self.acked[1]))),
