@@ -1,7 +1,15 @@
 """The ATI Net F/T driver against the fake RDT server, over real UDP on the loopback.
 
 The driver's statuses are judged with an injected clock (deterministic); the
-wall clock only bounds how long a test waits for a datagram to arrive.
+wall clock only bounds how long a test waits for a datagram to arrive. A polled test
+keeps one request in flight at a time: it waits for a request's reply before the clock
+moves on to the next poll (:func:`poll`), so a reply late on a loaded machine never
+arrives together with the next one. A stream is judged by what the fake counted as
+sent, never by how many records came within some time.
+
+Still sensitive to load (why the module runs alone, ``WALL_CLOCK_MODULES``): a stream
+at 1 kHz is read by the test's thread, which must not stall longer than the socket's
+receive buffer lasts (212 992 bytes here: some 200 records, 0.2 s) or records are lost.
 """
 
 from __future__ import annotations
@@ -73,9 +81,20 @@ def read_until_new(driver: NetFT) -> ForceSample:
 
 
 def poll(driver: NetFT, clock: FakeClock) -> ForceSample:
-    """One poll period later: the read that sends the request, then the reply."""
+    """One poll period later: the read that sends the request, then the reply. Call it
+    with no request in flight (after the previous request's reply was read)."""
     clock.advance(driver.poll_period_s + 1e-6)  # + 1 us: beyond the float rounding of a sum
     return read_until_new(driver)
+
+
+def read_all_sent(driver: NetFT, fake: FakeNetFT) -> None:
+    """Read until the driver has every record the fake sent: once the fake is silent or
+    stopped, none is still on its way (the fake counts a record before sending it)."""
+    wait_until(
+        lambda: (driver.read(), driver.received + driver.out_of_order)[1]
+        >= fake.records_sent,
+        "every record the fake sent received",
+    )
 
 
 def assert_wrench_close(got: tuple[float, ...], want: tuple[float, ...]) -> None:
@@ -175,8 +194,10 @@ def test_polled_read_returns_a_known_wrench_within_one_count(
     first = polled.read()  # sends the first request, nothing has arrived
     assert first.status == ForceStatus.NOT_STARTED
     assert first.wrench == (0.0,) * 6
-    for expected_sequence in (1, 2, 3):
-        sample = poll(polled, clock)
+    # The first request's reply before the next poll: a reply that arrived together with
+    # the next one's would be passed over for the newer (a loaded machine read 2 for 1).
+    samples = [read_until_new(polled), poll(polled, clock), poll(polled, clock)]
+    for expected_sequence, sample in zip((1, 2, 3), samples, strict=True):
         assert sample.status == ForceStatus.OK
         assert sample.sequence == expected_sequence
         assert_wrench_close(sample.wrench, wrench)
@@ -201,29 +222,28 @@ def test_polled_mode_sends_one_request_per_poll_period(
     wait_until(lambda: fake.command_counts[RdtCommand.START_REALTIME] == 2, "two requests")
 
 
-def test_streaming_mode_streams_at_the_rate_until_stopped(
+def test_streaming_mode_streams_on_one_request_until_stopped(
     fake: FakeNetFT, streaming: NetFT
 ) -> None:
     sequences = []
-    deadline = time.monotonic() + 0.1
-    while time.monotonic() < deadline:
+    deadline = time.monotonic() + WALL_WAIT_S
+    while streaming.received < 30:  # 30 records of the stream, however fast they come
+        assert time.monotonic() < deadline, f"{streaming.received} records in {WALL_WAIT_S} s"
         sample = streaming.read()
         if sample.status == ForceStatus.OK:
             sequences.append(sample.sequence)
         else:
             assert sample.status in (ForceStatus.STALE, ForceStatus.NOT_STARTED)
         time.sleep(0.0005)
-    # 1000 Hz for 0.1 s is 100 records; a loaded machine may make fewer.
-    assert streaming.received >= 30
     assert all(b > a for a, b in itertools.pairwise(sequences))
     assert streaming.lost == 0
     assert streaming.requests_sent == 1
     streaming.stop()
     wait_until(lambda: not fake.streaming, "the fake stopped")
-    time.sleep(0.01)
-    streaming.read()
+    read_all_sent(streaming, fake)
     received = streaming.received
-    time.sleep(0.03)
+    assert received == fake.records_sent
+    time.sleep(0.03)  # a record sent after the stop would be here by now
     assert streaming.read().status == ForceStatus.STALE
     assert streaming.received == received
     assert fake.command_counts[RdtCommand.STOP] == 1
@@ -381,8 +401,7 @@ def test_a_streaming_driver_asks_again_after_silence(
 ) -> None:
     wait_until(lambda: streaming.read().status == ForceStatus.OK, "the stream")
     fake.go_silent()
-    time.sleep(0.01)
-    streaming.read()  # whatever was in flight
+    read_all_sent(streaming, fake)  # whatever was in flight
     clock.advance(0.026)
     assert streaming.read().status == ForceStatus.STALE | ForceStatus.SILENT
     assert streaming.requests_sent == 2  # the stream asked for again
