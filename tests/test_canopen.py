@@ -2,6 +2,13 @@
 
 Each test has its own virtual channel; the drives' side and the controller's side are
 two ``canopen.Network`` objects on it, and a third bus records the frames.
+
+A test waits for what it looks at (a brake applied, a frame recorded, a state reached)
+with :func:`wait_until`, which only bounds a hang. Still timed, as the drives' safety
+promise, and why the module runs alone (``WALL_CLOCK_MODULES``): a lost controller
+heartbeat must engage each brake within one SYNC period (2 ms) of the consumer time
+(50 ms); measured here 50.2-50.6 ms idle, 50.2-50.9 ms with every core busy at nice 19.
+The heartbeat itself (every 10 ms, 50 ms allowed) must keep flowing while the test runs.
 """
 
 from __future__ import annotations
@@ -34,6 +41,15 @@ CONSUMER_TIMEOUT_S = 0.05
 COUNTS_PER_RAD = 4096 / (2 * np.pi)
 NOTIFIER_CYCLE_S = 0.02
 RATED_NM = 1.0  # 0x6076 of the shipped EDS: 1000 mN m
+WAIT_S = 5.0
+"""The longest a test waits for what another thread does (it bounds a hang only)."""
+
+
+def wait_until(condition, what: str) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        assert time.monotonic() < deadline, f"not within {WAIT_S} s: {what}"
+        time.sleep(0.001)
 
 
 @dataclass
@@ -178,10 +194,8 @@ def test_the_enable_sequence_reaches_operation_enabled_on_four_drives(bench: Ben
     # Still braked until the brake is released, then free with zero torque.
     assert all(m.brake_engaged for m in bench.motors)
     bench.backend.dio.write(brake_release=True)
-    deadline = time.monotonic() + 0.1
-    while any(m.brake_engaged for m in bench.motors) and time.monotonic() < deadline:
-        time.sleep(0.001)
-    assert not any(m.brake_engaged for m in bench.motors)
+    wait_until(lambda: not any(m.brake_engaged for m in bench.motors), "the brakes released")
+    assert all(m.torque_nm == 0.0 for m in bench.motors)
 
 
 def test_the_enable_sequence_names_the_drive_that_does_not_follow(bench: Bench) -> None:
@@ -225,8 +239,13 @@ def test_start_and_stop_happen_in_the_safe_order_on_the_bus(bench: Bench) -> Non
     backend.dac.write(np.array([1.0, 1.0, 1.0, 1.0]))
     backend.encoder.read()
     backend.close()
-    time.sleep(0.02)
-    seq = events(frames(bench.recorder))
+    recorded: list[can.Message] = []
+    # The recorder's thread may lag: every frame up to the NMT stop, the last of close().
+    wait_until(
+        lambda: (recorded.extend(frames(bench.recorder)), ("nmt", 0x02) in events(recorded))[1],
+        "the NMT stop recorded",
+    )
+    seq = events(recorded)
     pre_op, start, stop = (
         positions(seq, ("nmt", 0x80)),
         positions(seq, ("nmt", 0x01)),
@@ -261,13 +280,25 @@ def test_a_lost_controller_heartbeat_quick_stops_and_brakes_every_drive(bench: B
     backend.enable()
     backend.dio.write(brake_release=True)
     backend.dac.write(np.array([2.0, 2.0, 2.0, 2.0]))
-    time.sleep(0.05)  # heartbeats flow; nothing happens
+    wait_until(
+        lambda: all(not m.brake_engaged and m.torque_nm == pytest.approx(0.2)
+                    for m in bench.motors),
+        "the torque applied",
+    )  # fmt: skip
+    time.sleep(0.05)  # heartbeats flow (every 10 ms, 50 ms allowed); nothing happens
     assert all(not m.brake_engaged and m.torque_nm == pytest.approx(0.2) for m in bench.motors)
     backend.stop_heartbeat()  # the controller dies
-    time.sleep(CONSUMER_TIMEOUT_S + 0.05)
-    last_heartbeat_s = max(
-        m.timestamp for m in frames(bench.recorder) if m.arbitration_id == 0x700 + 0x7F
-    )
+    wait_until(lambda: all(m.brake_engaged for m in bench.motors), "every brake engaged")
+    recorded: list[can.Message] = []
+    heartbeat = 0x700 + 0x7F
+    # The recorder's thread may lag: wait until it has the brakes' frames' time behind it.
+    wait_until(
+        lambda: (recorded.extend(frames(bench.recorder)),
+                 recorded and recorded[-1].timestamp >= max(m.brake_engaged_at_s
+                                                            for m in bench.motors))[1],
+        "the recorder past the brakes",
+    )  # fmt: skip
+    last_heartbeat_s = max(m.timestamp for m in recorded if m.arbitration_id == heartbeat)
     assert [d.state for d in bench.drives] == [State.QUICK_STOP_ACTIVE] * 4
     assert all(m.brake_engaged and m.torque_nm == 0.0 for m in bench.motors)
     latencies_s = [m.brake_engaged_at_s - last_heartbeat_s for m in bench.motors]
