@@ -293,7 +293,8 @@ def run_deployment(
                 )
             from rehabpm.twin.canopen_bench import CanopenOnTwin
 
-            drives = CanopenOnTwin(twin, hardware, activity_spec.period_s)
+            lockstep = (activity_spec.executor != "realtime") if realtime is None else not realtime
+            drives = CanopenOnTwin(twin, hardware, activity_spec.period_s, lockstep=lockstep)
         record = out_dir is not None if record is None else record
         use_realtime = activity_spec.executor == "realtime" if realtime is None else realtime
         if real:

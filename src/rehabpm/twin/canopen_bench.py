@@ -10,11 +10,18 @@ states. The controller sees only the backend's adapters.
 
 :meth:`DriveBench.before_period` (the plant's hook, on the loop's thread) waits
 until this cycle's torque commands have reached the drives, then writes them to
-the twin: a lockstep run stays deterministic whatever the bus thread's timing.
+the twin: a lockstep run stays deterministic whatever the bus thread's timing. The
+wait ends when the drives apply the command (they notify it). In lockstep its bound,
+``LOCKSTEP_WAIT_S``, only ends a hang, and so does the backend's wait for the drives'
+TPDOs after each SYNC: bounds of 50 ms made periods "late", and the SYNC unanswered (the
+watchdog open, a DRIVE_POWER_LOST stop), whenever the machine stalled this process for
+that long, though the bus thread had had no turn to run. On the real-time executor both
+waits are the period's (at least 50 ms), as with drives on a real bus.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 import uuid
 
@@ -31,6 +38,10 @@ __all__ = ["RATED_TORQUE_NM", "CanopenOnTwin", "DriveBench", "virtual_network"]
 
 RATED_TORQUE_NM = 1.0
 """0x6076 of the shipped EDS (1000 mN m): per mille of target torque are of this."""
+
+LOCKSTEP_WAIT_S = 2.0
+"""In a lockstep run, the longest a cycle waits for the emulated drives (their TPDOs
+after the SYNC, their taking the torque command): a hang's bound, not a deadline."""
 
 
 def virtual_network(channel: str) -> canopen.Network:
@@ -51,7 +62,7 @@ class DriveBench:
         node_ids: tuple[int, ...] = (1, 2, 3, 4),
         *,
         per_mille_per_volt: float = 100.0,
-        wait_s: float = 0.05,
+        wait_s: float = LOCKSTEP_WAIT_S,
     ) -> None:
         self.twin = twin
         self.channel = f"rehabpm-drives-{uuid.uuid4().hex}"
@@ -61,6 +72,7 @@ class DriveBench:
         self.rad_per_m = twin.robot.drives.motor_rad_per_m.tolist()
         self.volts = [0.0] * 4
         self.brakes = [True] * 4
+        self._changed = threading.Condition()  # the drives applied a command
         self.late_periods = 0
         self.sent: object = None
         """The backend's DAC adapter (its ``read_back``: the commands sent); set by the runner."""
@@ -110,8 +122,10 @@ class DriveBench:
         return float(self._truth[4 + axis]) * self.rad_per_m[axis]
 
     def _apply(self, axis: int, torque_nm: float, brake_engaged: bool) -> None:
-        self.volts[axis] = torque_nm / RATED_TORQUE_NM * 1000.0 / self.per_mille_per_volt
-        self.brakes[axis] = brake_engaged
+        with self._changed:
+            self.volts[axis] = torque_nm / RATED_TORQUE_NM * 1000.0 / self.per_mille_per_volt
+            self.brakes[axis] = brake_engaged
+            self._changed.notify_all()
 
     def _applied(self) -> list[float]:
         return [0.0 if b else v for v, b in zip(self.volts, self.brakes, strict=True)]
@@ -120,17 +134,23 @@ class DriveBench:
         """This cycle's torque commands, once they reached the drives, onto the twin."""
         if self.sent is not None:
             sent = self.sent.read_back().tolist()
-            deadline = time.monotonic() + self.wait_s
-            while True:
-                applied = self._applied()
-                if all(b or abs(a - s) < 1e-9 for a, s, b in zip(applied, sent, self.brakes,
-                                                                   strict=True)):  # fmt: skip
-                    break
-                if time.monotonic() >= deadline:
-                    self.late_periods += 1
-                    break
-                time.sleep(0.0001)
+            with self._changed:
+                deadline = None
+                while not self._arrived(sent):
+                    if deadline is None:
+                        deadline = time.monotonic() + self.wait_s
+                    remaining_s = deadline - time.monotonic()
+                    if remaining_s <= 0.0:
+                        self.late_periods += 1
+                        break
+                    self._changed.wait(remaining_s)  # until a drive applies a command
         self.apply_to_twin()
+
+    def _arrived(self, sent: list[float]) -> bool:
+        """Whether every drive applies ``sent`` (volts), or holds its brake."""
+        applied = self._applied()
+        return all(b or abs(a - s) < 1e-9 for a, s, b in zip(applied, sent, self.brakes,
+                                                               strict=True))  # fmt: skip
 
     def apply_to_twin(self) -> None:
         """The drives' states onto the twin: enable, brakes, and the torque as DAC volts."""
@@ -159,15 +179,16 @@ class CanopenOnTwin:
     name = "canopen_emulation"
     """Where ``summary.json``'s attachments hold :meth:`report`."""
 
-    def __init__(self, twin: Twin, settings, period_s: float) -> None:
-        self.bench = DriveBench(twin, tuple(settings.node_ids))
+    def __init__(self, twin: Twin, settings, period_s: float, *, lockstep: bool = True) -> None:
+        # How long a cycle waits for the drives: a lockstep period is not held to the wall
+        # clock, and a busy machine must not make it a fault (the module's docstring).
+        wait_s = LOCKSTEP_WAIT_S if lockstep else max(period_s, 0.05)
+        self.bench = DriveBench(twin, tuple(settings.node_ids), wait_s=wait_s)
         try:
             self.network = virtual_network(self.bench.channel)
             self.backend = CanopenDrives(
                 tuple(settings.node_ids), network=self.network,
-                # How long a cycle waits for the drives' answers: a lockstep period is not
-                # held to the wall clock, and a busy machine must not make it a fault.
-                sync_period_s=max(period_s, 0.05), heartbeat_s=settings.heartbeat_s,
+                sync_period_s=wait_s, heartbeat_s=settings.heartbeat_s,
                 # The drives judge the heartbeat on the wall clock, the loop may run slower.
                 consumer_timeout_s=max(3.0 * settings.heartbeat_s, 0.5),
                 per_mille_per_volt=self.bench.per_mille_per_volt,
