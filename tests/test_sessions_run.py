@@ -142,7 +142,7 @@ def test_safety_events_are_stored_and_the_operator_ends_the_session_after_one_ex
     assert exercise.metrics["safety_events"][0] == "PATIENT_FORCE_LIMIT"
 
 
-def test_an_exercise_refused_before_motion_ends_the_session(clinic):
+def test_an_exercise_refused_before_motion_makes_the_session_refused(clinic):
     db, _, _, _ = clinic
     add_program(db, {"name": "out_of_reach", "exercises": [
         {"exercise": "knee_flexion_extension",
@@ -152,7 +152,7 @@ def test_an_exercise_refused_before_motion_ends_the_session(clinic):
     session_id = run_session(db, "P-0403", "out_of_reach", operator="engineer",
                              on_event=lambda kind, data: events.append(kind))  # fmt: skip
     row = get_session(db, session_id)
-    assert row.status == "stopped"
+    assert row.status == "refused"  # a status of its own (issue 25), "stopped" before
     assert row.stop_reason.startswith("exercise 0 (knee_flexion_extension) refused: ")
     assert "STROKE_LIMIT" in row.stop_reason
     [exercise] = row.exercises

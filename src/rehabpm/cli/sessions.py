@@ -19,7 +19,15 @@ from typing import Annotated
 
 import typer
 
-from rehabpm.cli.format import DEPLOYMENT_ERRORS, EXIT_NOT_CONVERGED, errors_to_exit, stdout, table
+from rehabpm.cli.format import (
+    DEPLOYMENT_ERRORS,
+    EXIT_ERROR,
+    EXIT_NOT_CONVERGED,
+    errors_to_exit,
+    print_error,
+    stdout,
+    table,
+)
 
 __all__ = ["patient_app", "program_app", "session_app"]
 
@@ -312,11 +320,26 @@ def session_run(
     realtime: Annotated[
         bool, typer.Option("--realtime", help="Run on the wall clock (default: lockstep).")
     ] = False,
+    fit_to_patient: Annotated[
+        bool,
+        typer.Option(
+            "--fit-to-patient",
+            help="If the program's knee angles leave the patient's usable range, run it with "
+            "them scaled linearly into the part of that range the robot reaches (the fitting "
+            "is recorded in the session and the audit).",
+        ),
+    ] = False,
     db: DbOption = None,
     user: AsOption = None,
 ) -> None:
-    """Run a program for a patient on the twin; each exercise is recorded and stored."""
+    """Run a program for a patient on the twin; each exercise is recorded and stored.
+
+    A program that does not fit the patient is refused before anything moves (stored as
+    "refused", exit code 2), with the reason in the patient's terms and the fitting that
+    --fit-to-patient would run, if there is one."""
     from rehabpm.sessions import get_session, run_session
+    from rehabpm.sessions.fitting import program_fit
+    from rehabpm.sessions.runner import SessionStatus
 
     start = time.perf_counter()
 
@@ -324,6 +347,9 @@ def session_run(
         if kind == "exercise_started":
             stdout.print(f"{data['index']}. {data['exercise']} ({data['mode']}): "
                          f"{data['plan']['duration_s']:.1f} s ...")  # fmt: skip
+        elif kind == "exercise_finished" and data["status"] == "refused":
+            stdout.print(f"{data['index']}. {data['exercise']} ({data['mode']}): refused before "
+                         "motion")  # fmt: skip
         elif kind == "exercise_finished":
             knee = (data["metrics"].get("range_of_motion_deg") or {}).get("knee_flexion")
             events = ", ".join(e["code"] for e in data["events"]) or "no safety event"
@@ -332,11 +358,22 @@ def session_run(
 
     with _errors():
         with _open(db) as database:
+            fit = program_fit(database, program, patient)
+            if fit_to_patient and fit.can_be_fitted:
+                stdout.print(f"fitted to the patient's range: {fit.offer}", soft_wrap=True)
             session_id = run_session(
                 database, patient, program, operator=user or _default_user(), seed=seed,
                 realtime=realtime, duration_s=duration, on_event=show,
+                fit_to_patient=fit_to_patient,
             )  # fmt: skip
             row = get_session(database, session_id)
+    if row.status == SessionStatus.REFUSED:
+        if fit.can_be_fitted and not fit_to_patient:
+            stdout.print(f"it can be fitted with --fit-to-patient: {fit.offer}", soft_wrap=True)
+        elif not fit.fits and fit.not_fittable:
+            stdout.print(f"no fitting: {fit.not_fittable}", soft_wrap=True)
+        print_error(f"session {session_id} refused: {row.stop_reason}")
+        raise typer.Exit(EXIT_ERROR)
     reason = f" ({row.stop_reason})" if row.stop_reason else ""
     stdout.print(f"session {session_id}: {row.status}{reason}; "
                  f"{time.perf_counter() - start:.1f} s", soft_wrap=True)  # fmt: skip

@@ -45,6 +45,7 @@ __all__ = [
     "Exercise",
     "ExerciseError",
     "ExercisePlan",
+    "allowed_knee_range",
     "effective_admittance",
     "plan_exercise",
 ]
@@ -212,6 +213,29 @@ def _knee_hold(leg: LegModel, knee_deg, pitch: float, what: str):
     lo, hi, _ = _knee_range(leg, None, None, pitch, what)
     knee = 0.5 * (lo + hi)
     return knee, [f"knee held at {math.degrees(knee):.1f} deg: the middle of the feasible range"]
+
+
+def allowed_knee_range(
+    name: str, leg: LegModel, *, parameters: dict | None = None
+) -> tuple[float, float]:
+    """The knee flexion range (rad) the exercise ``name`` can take this leg through on this
+    robot, at the footplate pitch its ``parameters`` ask: the one it takes when its knee
+    angles are not given (strokes, singularities, the patient's range of motion less its
+    margin, brakes; :func:`~rehabpm.exercises.feasibility.knee_interval`).
+
+    Raises:
+        ExerciseError: an unknown exercise, invalid parameters, or no knee angle allowed.
+    """
+    if name not in EXERCISES:
+        raise ExerciseError(f"no exercise {name!r} (known: {', '.join(EXERCISES)})")
+    try:
+        params = EXERCISES[name].Parameters.model_validate(parameters or {})
+    except ValidationError as exc:
+        raise ExerciseError(f"{name}: invalid parameters: {exc.errors()[0]['msg']}") from None
+    # The decline squat's footplate is its decline (toes down, a positive pitch).
+    pitch_deg = getattr(params, "decline_deg", getattr(params, "footplate_pitch_deg", 0.0))
+    lo, hi, _ = _knee_range(leg, None, None, math.radians(pitch_deg), name)
+    return lo, hi
 
 
 def _effort(leg: LegModel, pose: np.ndarray, direction: np.ndarray, asked, nominal: float):

@@ -44,9 +44,11 @@ __all__ = [
     "completed_sessions",
     "get_program",
     "import_bundled_programs",
+    "inside_knee_range",
     "list_programs",
     "load_program_file",
     "planned_exercises",
+    "prescribed_exercises",
     "program_spec",
 ]
 
@@ -317,24 +319,20 @@ def _progressed(base: float, step: float, limit: float, n: int, kind: type) -> f
     return round(value) if kind is int else round(float(value), 9)
 
 
-def planned_exercises(db: Database, program_name: str, patient_code: str) -> list[PlannedExercise]:
-    """The program's exercises as the patient's next session runs them.
-
-    With ``n`` the patient's completed sessions of the program, each parameter with a
-    progression is ``base + n step``, never past its ``max``. A knee angle given
-    (:data:`KNEE_ANGLE_PARAMETERS`) outside the patient's knee range (the accepted
-    calibration's, else the file's) is moved :data:`ROM_MARGIN_DEG` (7 deg) inside it; the
-    notes say so.
+def prescribed_exercises(
+    db: Database, program_name: str, patient_code: str
+) -> list[PlannedExercise]:
+    """The program's exercises for the patient's next session as prescribed: with ``n`` the
+    patient's completed sessions of the program, each parameter with a progression is
+    ``base + n step``, never past its ``max``; the knee angles as the program gives them
+    (:func:`planned_exercises` keeps them inside the patient's range).
 
     Raises:
         SessionsError: no such program or patient.
     """
     program = get_program(db, program_name)
     n = completed_sessions(db, program_name, patient_code)
-    rom = patient_model(db, patient_code).range_of_motion
-    knee_lo = math.degrees(float(rom.min_rad[KNEE])) + ROM_MARGIN_DEG
-    knee_hi = math.degrees(float(rom.max_rad[KNEE])) - ROM_MARGIN_DEG
-    planned = []
+    prescribed = []
     for row in program.exercises:
         fields = EXERCISES[row.exercise].Parameters.model_fields
         parameters = dict(row.parameters)
@@ -345,14 +343,47 @@ def planned_exercises(db: Database, program_name: str, patient_code: str) -> lis
             if value != parameters[name]:
                 notes.append(f"{name} {parameters[name]} -> {value} after {n} sessions")
             parameters[name] = value
-        for name in KNEE_ANGLE_PARAMETERS:
-            value = parameters.get(name)
-            if value is not None and knee_lo < knee_hi and not knee_lo <= value <= knee_hi:
-                inside = round(min(max(value, knee_lo), knee_hi), 3)
-                notes.append(
-                    f"{name} {value} -> {inside}: inside the patient's knee range "
-                    f"{knee_lo - ROM_MARGIN_DEG:.1f}-{knee_hi + ROM_MARGIN_DEG:.1f} deg"
-                )
-                parameters[name] = inside
-        planned.append(PlannedExercise(row.exercise, row.mode, parameters, tuple(notes)))
-    return planned
+        prescribed.append(PlannedExercise(row.exercise, row.mode, parameters, tuple(notes)))
+    return prescribed
+
+
+def inside_knee_range(
+    planned: PlannedExercise, knee_min_deg: float, knee_max_deg: float
+) -> PlannedExercise:
+    """``planned`` with each knee angle given (:data:`KNEE_ANGLE_PARAMETERS`) that lies
+    outside ``[knee_min_deg + m, knee_max_deg - m]`` (the patient's knee range, deg; ``m``
+    :data:`ROM_MARGIN_DEG`) put at its nearest end; the notes say what changed."""
+    knee_lo, knee_hi = knee_min_deg + ROM_MARGIN_DEG, knee_max_deg - ROM_MARGIN_DEG
+    parameters, notes = dict(planned.parameters), list(planned.notes)
+    for name in KNEE_ANGLE_PARAMETERS:
+        value = parameters.get(name)
+        if value is not None and knee_lo < knee_hi and not knee_lo <= value <= knee_hi:
+            inside = round(min(max(value, knee_lo), knee_hi), 3)
+            notes.append(
+                f"{name} {value} -> {inside}: inside the patient's knee range "
+                f"{knee_min_deg:.1f}-{knee_max_deg:.1f} deg"
+            )
+            parameters[name] = inside
+    return PlannedExercise(planned.exercise, planned.mode, parameters, tuple(notes))
+
+
+def planned_exercises(db: Database, program_name: str, patient_code: str) -> list[PlannedExercise]:
+    """The program's exercises as the patient's next session runs them.
+
+    :func:`prescribed_exercises` (the progression applied), with each knee angle given
+    (:data:`KNEE_ANGLE_PARAMETERS`) outside the patient's knee range (the accepted
+    calibration's, else the file's) moved :data:`ROM_MARGIN_DEG` (7 deg) inside it
+    (:func:`inside_knee_range`); the notes say so. A session refuses a program whose knee
+    angles leave the range the exercises can use (:mod:`rehabpm.sessions.fitting`), so
+    there this moves an angle by 1 deg at most.
+
+    Raises:
+        SessionsError: no such program or patient.
+    """
+    rom = patient_model(db, patient_code).range_of_motion
+    knee_min = math.degrees(float(rom.min_rad[KNEE]))
+    knee_max = math.degrees(float(rom.max_rad[KNEE]))
+    return [
+        inside_knee_range(planned, knee_min, knee_max)
+        for planned in prescribed_exercises(db, program_name, patient_code)
+    ]

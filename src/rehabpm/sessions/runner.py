@@ -3,10 +3,14 @@
 :func:`run_session` stores the session first (status ``running``), then each
 exercise as soon as it ends: its parameters (after progression), its folder
 (the recording, ``experiment.json``, ``metrics.json``), its metrics and its
-safety events. It ends the session early after a stop of category 0 or 1 or
-an operator's event (``OPERATOR_*``), when ``should_continue()`` says so, or
-when an exercise is refused before motion. A runner that dies leaves its
-session ``running``; :func:`recover_sessions` marks such sessions ``aborted``.
+safety events. Before anything is stored or moves, the program is checked
+against the patient (:func:`rehabpm.sessions.fitting.program_fit`): a program
+that does not fit is stored ``refused`` with the reason in the patient's terms,
+unless ``fit_to_patient`` asks for the fitting offered. It ends the session early
+after a stop of category 0 or 1 or an operator's event (``OPERATOR_*``), when
+``should_continue()`` says so, or when an exercise is refused before motion
+(``refused``). A runner that dies leaves its session ``running``;
+:func:`recover_sessions` marks such sessions ``aborted``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from datetime import UTC, datetime, timedelta
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -32,14 +37,17 @@ from rehabpm.rt.sidecar import process_alive
 from rehabpm.run import Attachment, software_version
 from rehabpm.sessions.audit import record
 from rehabpm.sessions.db import Database, SessionsError
+from rehabpm.sessions.fitting import FitStatus, ProgramFit, program_fit
 from rehabpm.sessions.models import SafetyEventRecord, SessionExercise, SessionRecord, utc_now
-from rehabpm.sessions.patients import KNEE, get_patient, patient_model
-from rehabpm.sessions.programs import PlannedExercise, get_program, planned_exercises, program_spec
+from rehabpm.sessions.patients import get_patient, patient_model
+from rehabpm.sessions.programs import PlannedExercise, get_program, program_spec
 from rehabpm.sessions.settings import get_settings
 
 __all__ = [
+    "REFUSED_EXERCISE",
     "SESSION_STATUSES",
     "EventCallback",
+    "SessionStatus",
     "get_session",
     "json_safe",
     "list_sessions",
@@ -48,7 +56,26 @@ __all__ = [
     "set_session_notes",
 ]
 
-SESSION_STATUSES = ("running", "completed", "stopped", "fault", "aborted")
+
+
+class SessionStatus(StrEnum):
+    """A session's status (``SessionRecord.status`` holds its value)."""
+
+    RUNNING = "running"
+    COMPLETED = "completed"
+    STOPPED = "stopped"
+    """Ended early: a stop of category 0 or 1, an operator's event or the operator's end."""
+    REFUSED = "refused"
+    """Refused before motion: the program does not fit the patient, or an exercise's checks
+    refused it (migration 0002 gave this status to such sessions stored as ``stopped``)."""
+    FAULT = "fault"
+    ABORTED = "aborted"
+    """Its runner ended without finishing it (:func:`recover_sessions`) or was interrupted."""
+
+
+SESSION_STATUSES = tuple(status.value for status in SessionStatus)
+REFUSED_EXERCISE = "refused"
+"""An exercise's status when its checks refused it before motion (else its run's)."""
 EventCallback = Callable[[str, dict[str, Any]], None]
 """``on_event(kind, data)``: ``exercise_started``, ``exercise_finished``, ``session_finished``."""
 
@@ -105,7 +132,7 @@ class _Session:
     def run(
         self, k: int, planned: PlannedExercise, duration_s: float | None,
         attachments_for: Callable[[int, PlannedExercise], Sequence[Attachment]] | None,
-    ) -> tuple[str | None, str | None]:  # fmt: skip
+    ) -> tuple[SessionStatus | None, str | None]:  # fmt: skip
         """Run exercise ``k`` and store it; ``(session status, reason)`` if the session
         must end after it, else ``(None, None)``."""
         folder = f"{self.folder}/{k:02d}_{planned.exercise}"
@@ -119,10 +146,8 @@ class _Session:
                 parameters=planned.parameters,
             )  # fmt: skip
         except ExerciseError as exc:
-            self._store(k, planned, folder, "refused", {}, {"error": str(exc)}, started, [])
-            self.emit("exercise_finished", {**base, "status": "refused", "error": str(exc),
-                                            "metrics": {}, "events": []})  # fmt: skip
-            return "stopped", f"exercise {k} ({planned.exercise}) refused: {exc}"
+            self.refuse(k, planned, str(exc))
+            return SessionStatus.REFUSED, f"exercise {k} ({planned.exercise}) refused: {exc}"
         duration = check.duration_s + END_S
         if duration_s is not None:
             duration = min(duration, float(duration_s))
@@ -157,13 +182,25 @@ class _Session:
         if status == "fault":
             first = summary.safety.events[0] if summary.safety.events else None
             why = summary.fault or (f"{first.code.name}: {first.message}" if first else "fault")
-            return "fault", f"exercise {k} ({planned.exercise}): {why}"
+            return SessionStatus.FAULT, f"exercise {k} ({planned.exercise}): {why}"
         for e in summary.safety.events:
             if e.reaction.category in (0, 1) or e.code.name.startswith("OPERATOR_"):
-                return "stopped", f"{e.code.name}: {e.message}"
+                return SessionStatus.STOPPED, f"{e.code.name}: {e.message}"
         if status == "stopped":
-            return "stopped", f"exercise {k} ({planned.exercise}): the run was asked to end"
+            return (SessionStatus.STOPPED,
+                    f"exercise {k} ({planned.exercise}): the run was asked to end")  # fmt: skip
         return None, None
+
+    def refuse(self, k: int, planned: PlannedExercise, error: str) -> None:
+        """Store exercise ``k`` as refused before motion (nothing ran: no folder)."""
+        folder = f"{self.folder}/{k:02d}_{planned.exercise}"
+        self._store(k, planned, folder, REFUSED_EXERCISE, {}, {"error": error}, utc_now(), [])
+        self.emit("exercise_finished", {
+            "session_id": self.id, "index": k, "count": self.count,
+            "exercise": planned.exercise, "mode": planned.mode,
+            "parameters": planned.parameters, "folder": folder,
+            "status": REFUSED_EXERCISE, "error": error, "metrics": {}, "events": [],
+        })  # fmt: skip
 
     def _store(self, k, planned, folder, status, metrics, experiment, started, events) -> None:
         with self.db.session() as session:
@@ -179,12 +216,14 @@ class _Session:
                 session.add(event)
 
 
-def _finish(db: Database, session_id: int, status: str, reason: str | None, by: str) -> None:
+def _finish(
+    db: Database, session_id: int, status: SessionStatus, reason: str | None, by: str
+) -> None:
     with db.session() as session:
         row = session.get(SessionRecord, session_id)
-        row.status, row.stop_reason, row.ended_at = status, reason, utc_now()
+        row.status, row.stop_reason, row.ended_at = status.value, reason, utc_now()
         record(session, by, "session.end", f"session {session_id}",
-               {"status": status, "stop_reason": reason})  # fmt: skip
+               {"status": status.value, "stop_reason": reason})  # fmt: skip
 
 
 def run_session(
@@ -199,9 +238,17 @@ def run_session(
     attachments_for: Callable[[int, PlannedExercise], Sequence[Attachment]] | None = None,
     on_event: EventCallback | None = None,
     should_continue: Callable[[], bool] | None = None,
+    fit_to_patient: bool = False,
 ) -> int:
     """Run the program ``program_name`` for the patient ``patient_code``; returns the
     session's id (see the module doc).
+
+    First the program is checked against the patient
+    (:func:`~rehabpm.sessions.fitting.program_fit`, on the session's robot). One that does
+    not fit is stored ``refused`` (each exercise that does not fit ``refused``, with its
+    reason; nothing moves), unless ``fit_to_patient`` and a fitting is offered: then the
+    fitted program runs, and the settings (``fit``) and the audit (``session.fit``) say
+    what was scaled. The settings' ``fit`` is ``None`` for a program that fits.
 
     ``seed``, ``realtime``: default the settings' (``rehabpm.sessions.settings``); the
     robot is the ``robot`` setting, else the program's. ``duration_s`` caps each exercise
@@ -219,25 +266,26 @@ def run_session(
     """
     patient_record = get_patient(db, patient_code)
     program = get_program(db, program_name)
-    planned = planned_exercises(db, program_name, patient_code)
     patient = patient_model(db, patient_code)
     settings = get_settings(db)
     robot = settings["robot"] or program.robot
+    fit: ProgramFit = program_fit(db, program_name, patient_code, robot=robot)
+    fitted = not fit.fits and fit_to_patient and fit.fitted is not None
+    planned = list(fit.fitted if fitted else fit.planned)
     seed = int(settings["seed"] if seed is None else seed)
     realtime = bool(settings["realtime"] if realtime is None else realtime)
     scale = float(settings["deployment.patient_safety.force_limit_scale"])
     emit = on_event or (lambda kind, data: None)
     started = utc_now()
-    rom = patient.range_of_motion
     with db.session() as session:
         row = SessionRecord(
             patient_id=patient_record.id, program_id=program.id, operator=operator,
-            started_at=started, status="running", folder="", notes="",
+            started_at=started, status=SessionStatus.RUNNING.value, folder="", notes="",
             settings={
                 "robot": robot, "seed": seed, "realtime": realtime,
                 "force_limit_scale": scale, "duration_cap_s": duration_s,
-                "knee_range_of_motion_deg": [math.degrees(float(rom.min_rad[KNEE])),
-                                             math.degrees(float(rom.max_rad[KNEE]))],
+                "knee_range_of_motion_deg": list(fit.knee_range_deg),
+                "fit": None if fit.fits else {**fit.to_dict(), "applied": fitted},
                 "program": program_spec(program).model_dump(mode="json"),
                 "planned": [p.to_dict() for p in planned],
                 "software": software_version(),
@@ -250,26 +298,41 @@ def run_session(
         row.folder = db.new_folder(f"sessions/{session_id:06d}_{started:%Y%m%dT%H%M%S}")
         record(session, operator, "session.start", f"session {session_id}",
                {"patient": patient_code, "program": program_name})  # fmt: skip
+        if fitted:
+            record(session, operator, "session.fit", f"session {session_id}", {
+                "patient": patient_code, "program": program_name, "offer": fit.offer,
+                "scaled": fit.scaled(), "knee_range_deg": list(fit.knee_range_deg),
+                "usable_deg": list(fit.usable_deg),
+            })  # fmt: skip
         folder = row.folder
     runner = _Session(db, session_id, folder, patient, robot, seed, realtime, scale, emit,
                       len(planned))  # fmt: skip
-    status, reason = "completed", None
+    status, reason = SessionStatus.COMPLETED, None
     try:
+        if not fit.fits and not fitted:
+            for refused in fit.refused:
+                # What was refused: as prescribed when its knee angles leave the range.
+                outside = refused.status is FitStatus.OUTSIDE_RANGE
+                exercise = (fit.prescribed if outside else fit.planned)[refused.index]
+                runner.refuse(refused.index, exercise, refused.reason or "")
+            status, reason = SessionStatus.REFUSED, fit.reason
+            planned = []
         for k, exercise in enumerate(planned):
             if k > 0 and should_continue is not None and not should_continue():
-                status, reason = "stopped", f"ended by the operator before exercise {k}"
+                status = SessionStatus.STOPPED
+                reason = f"ended by the operator before exercise {k}"
                 break
             ended, why = runner.run(k, exercise, duration_s, attachments_for)
             if ended is not None:
                 status, reason = ended, why
                 break
     except BaseException as exc:
-        status = "fault" if isinstance(exc, Exception) else "aborted"
+        status = SessionStatus.FAULT if isinstance(exc, Exception) else SessionStatus.ABORTED
         reason = f"{type(exc).__name__}: {exc}"
         raise
     finally:
         _finish(db, session_id, status, reason, operator)
-        emit("session_finished", {"session_id": session_id, "status": status,
+        emit("session_finished", {"session_id": session_id, "status": status.value,
                                   "stop_reason": reason})  # fmt: skip
     return session_id
 
@@ -280,14 +343,16 @@ def recover_sessions(db: Database) -> list[int]:
     host = socket.gethostname()
     aborted = []
     with db.session() as session:
-        running = session.scalars(select(SessionRecord).where(SessionRecord.status == "running"))
+        running = session.scalars(
+            select(SessionRecord).where(SessionRecord.status == SessionStatus.RUNNING.value)
+        )
         for row in running:
             pid, where = row.settings.get("runner_pid"), row.settings.get("runner_host")
             if where not in (None, host):
                 continue  # another machine's runner: not ours to judge
             if isinstance(pid, int) and process_alive(pid):
                 continue
-            row.status, row.ended_at = "aborted", utc_now()
+            row.status, row.ended_at = SessionStatus.ABORTED.value, utc_now()
             row.stop_reason = f"the runner (pid {pid}) ended without finishing the session"
             record(session, "rehabpm", "session.aborted", f"session {row.id}", {"pid": pid})
             aborted.append(row.id)
