@@ -220,11 +220,18 @@ def test_the_report_holds_the_session_its_metrics_and_figures_and_only_the_code(
     for text in ("P-0401", "knee_passive_short", "engineer", "completed",
                  row.started_at.isoformat(), "knee_flexion_extension (passive)"):  # fmt: skip
         assert text in page, text
-    for group in ("interaction_force", "knee_load", "range_of_motion_deg"):
-        for key, value in exercise.metrics[group].items():
-            assert f"<td>{key}</td>" in page
-            if isinstance(value, float):
-                assert f"<td>{value:.4g}</td>" in page, (group, key)
+    # The metrics as a therapist reads them (issue 25): labels, units, rounded values.
+    knee = exercise.metrics["range_of_motion_deg"]["knee_flexion"]
+    assert f"<td>knee flexion reached</td><td>{knee[0]:.0f}-{knee[1]:.0f} deg</td>" in page
+    force = exercise.metrics["interaction_force"]
+    assert (f"<td>interaction force</td><td>peak {force['force_peak_n']:.1f} N, "
+            f"RMS {force['force_rms_n']:.1f} N</td>") in page  # fmt: skip
+    load = exercise.metrics["knee_load"]
+    assert (f"<td>knee load, force</td><td>peak {load['force_peak_n']:.1f} N, "
+            f"RMS {load['force_rms_n']:.1f} N</td>") in page  # fmt: skip
+    metrics_table = page.split("<h4>Metrics</h4>", 1)[1].split("</table>", 1)[0]
+    assert "{" not in metrics_table and "[" not in metrics_table  # no JSON
+    assert "force_peak_n" not in metrics_table  # no keys
     assert page.count("<img") == 4  # knee angle, interaction force, knee load; progress
     text = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", page)
     codes = set(re.findall(r"\b[A-Z]{1,4}-[0-9]{3,6}\b", text))

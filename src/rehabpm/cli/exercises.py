@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from rehabpm.cli.format import DEPLOYMENT_ERRORS, EXIT_NOT_CONVERGED, errors_to_exit, stdout, table
+from rehabpm.reports.readable import metric_rows
 
 __all__ = ["exercise_app", "exercise_list", "exercise_run"]
 
@@ -81,24 +82,16 @@ def exercise_run(
             name, patient, robot=robot, mode=mode, parameters=given, duration_s=duration,
             out_dir=out, seed=seed,
         )  # fmt: skip
+    # The same rows as the exercise's report.html (labels, units, rounded values).
     summary = table(f"{name} ({result.plan.mode.value}), patient {result.leg.patient.code}",
                     "metric", "value")  # fmt: skip
-    m = result.metrics
-    rom = m.get("range_of_motion_deg", {}).get("knee_flexion")
-    if rom:
-        summary.add_row("knee flexion reached", f"{rom[0]:.1f} .. {rom[1]:.1f} deg")
-    force = m.get("interaction_force", {})
-    if force:
-        summary.add_row("interaction force peak / RMS",
-                        f"{force['force_peak_n']:.1f} / {force['force_rms_n']:.1f} N")  # fmt: skip
-    knee = m.get("knee_load", {})
-    if knee:
-        summary.add_row("knee load force peak / RMS",
-                        f"{knee['force_peak_n']:.1f} / {knee['force_rms_n']:.1f} N")  # fmt: skip
-    tracking = m.get("force_tracking")
-    if tracking:
-        summary.add_row("force-tracking error RMS", f"{tracking['error_rms']:.2f}")
-    summary.add_row("safety events", ", ".join(m.get("safety_events", [])) or "none")
+    group = None
+    for row in metric_rows(result.metrics):
+        if group is not None and row.group != group:
+            summary.add_section()
+        group = row.group
+        summary.add_row(row.label, row.value)
+    summary.add_section()
     summary.add_row("status", result.run.summary.status.value)
     stdout.print(summary)
     stdout.print(f"wrote {out} ({time.perf_counter() - start:.1f} s)")

@@ -1,15 +1,15 @@
 """An exercise's figures and ``report.html``: knee angle, interaction force, knee load.
 
 Reads the arrays of the exercise's recording (``read_arrays``' topics) and its
-``experiment.json`` and ``metrics.json`` contents; matplotlib with Agg only.
+``experiment.json`` and ``metrics.json`` contents; matplotlib with Agg only. The
+metrics and the settings are shown as a person reads them (:mod:`.readable`: labels,
+units, rounded values, no JSON); ``metrics.json`` keeps the full precision.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,7 +19,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["EXERCISE_FIGURES", "write_exercise_figures", "write_exercise_report"]
+from rehabpm.reports.readable import metric_rows, readable_html
+
+__all__ = [
+    "EXERCISE_FIGURES",
+    "metrics_table_html",
+    "write_exercise_figures",
+    "write_exercise_report",
+]
 
 EXERCISE_FIGURES = {
     "knee_angle.png": "The leg's angles (leg model on the measured pose; the twin's truth dashed)",
@@ -91,10 +98,23 @@ def write_exercise_figures(arrays: Mapping, folder: str | Path, *, title: str = 
     return written
 
 
-def _cell(value) -> str:
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.4g}"
-    return html.escape(json.dumps(value) if isinstance(value, dict | list) else str(value))
+def metrics_table_html(metrics: Mapping) -> str:
+    """The metrics as an HTML table: a heading row per group, ``label | value`` rows."""
+    rows, group = [], None
+    for row in metric_rows(metrics):
+        if row.group != group:
+            group = row.group
+            rows.append(f"<tr><th colspan='2'>{html.escape(group)}</th></tr>")
+        rows.append(f"<tr><td>{html.escape(row.label)}</td><td>{html.escape(row.value)}</td></tr>")
+    return f"<table class='metrics'>{''.join(rows)}</table>"
+
+
+SETTINGS_SHOWN = {
+    "parameters": "the exercise's parameters",
+    "admittance": "admittance (mass kg, damping N s/m, stiffness N/m; x, z, pitch, yaw)",
+    "limits": "the patient's safety limits",
+    "seat": "the seat and the foot's placement",
+}
 
 
 def write_exercise_report(
@@ -106,30 +126,25 @@ def write_exercise_report(
         f"{experiment['exercise']} ({experiment['mode']}), patient {experiment['patient']['code']}"
     )
     figures = write_exercise_figures(arrays, out / "figures", title=title)
-    rows = []
-    for group, values in metrics.items():
-        if isinstance(values, dict):
-            for key, value in values.items():
-                rows.append(f"<tr><td>{html.escape(group)}</td><td>{html.escape(str(key))}</td>"
-                            f"<td>{_cell(value)}</td></tr>")  # fmt: skip
-        else:
-            rows.append(f"<tr><td>{html.escape(group)}</td><td></td><td>{_cell(values)}</td></tr>")
     images = "".join(
         f"<figure><img src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>"
         f"<figcaption>{html.escape(EXERCISE_FIGURES[p.name])}</figcaption></figure>"
         for p in figures
     )
-    settings = html.escape(json.dumps(
-        {k: experiment[k] for k in ("parameters", "admittance", "limits", "seat")}, indent=1
-    ))  # fmt: skip
+    settings = "".join(
+        f"<tr><td>{html.escape(label)}</td><td>{readable_html(experiment[key])}</td></tr>"
+        for key, label in SETTINGS_SHOWN.items()
+        if key in experiment
+    )
     page = (
         "<!doctype html><html><head><meta charset='utf-8'>"
         f"<title>{html.escape(title)}</title><style>body{{font-family:sans-serif;margin:2em}}"
-        "td{padding:2px 8px;border-bottom:1px solid #ddd}img{max-width:100%}</style></head><body>"
+        "td,th{padding:2px 8px;border-bottom:1px solid #ddd;text-align:left;vertical-align:top}"
+        "ul,ol{margin:0;padding-left:1.2em}img{max-width:100%}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p>Robot {html.escape(experiment['robot'])}, "
         f"status {html.escape(str(experiment['status']))}.</p>"
-        f"<h2>Metrics</h2><table>{''.join(rows)}</table><h2>Figures</h2>{images}"
-        f"<h2>Settings</h2><pre>{settings}</pre></body></html>\n"
+        f"<h2>Metrics</h2>{metrics_table_html(metrics)}<h2>Figures</h2>{images}"
+        f"<h2>Settings</h2><table>{settings}</table></body></html>\n"
     )
     path = out / "report.html"
     path.write_text(page, encoding="utf-8")

@@ -5,9 +5,12 @@ recordings alone: the session (patient code, program, operator, times,
 status, settings), each exercise's parameters, metrics and figures (made
 again from its recording by :func:`rehabpm.reports.exercise.write_exercise_figures`),
 the safety events, the notes, and the patient's progress up to that session
-(knee range reached, peak interaction force). It holds no time of its own
-making and reads no clock, so the same database gives the same bytes: a
-report after a restart equals the one before.
+(knee range reached, peak interaction force). Metrics, parameters and
+settings are written as a person reads them (:mod:`rehabpm.reports.readable`:
+labels, units, rounded values, never JSON); a session fitted to the patient's
+range says what was scaled, a refused one why, with the three knee ranges. It
+holds no time of its own making and reads no clock, so the same database gives
+the same bytes: a report after a restart equals the one before.
 
 The patient appears by code only: no file paths, no host or user names.
 """
@@ -17,7 +20,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 import math
 import tempfile
 from pathlib import Path
@@ -30,7 +32,8 @@ import matplotlib.pyplot as plt
 from sqlalchemy import select
 
 from rehabpm.recording.reader import read_arrays
-from rehabpm.reports.exercise import EXERCISE_FIGURES, write_exercise_figures
+from rehabpm.reports.exercise import EXERCISE_FIGURES, metrics_table_html, write_exercise_figures
+from rehabpm.reports.readable import readable_html, span_text
 from rehabpm.sessions.db import Database
 from rehabpm.sessions.models import SessionRecord
 from rehabpm.sessions.patients import get_patient
@@ -116,10 +119,8 @@ def progress_figure(points: list[dict]) -> bytes:
 def _cell(value: Any) -> str:
     if isinstance(value, float):
         return "nan" if math.isnan(value) else f"{value:.4g}"
-    if isinstance(value, list) and all(isinstance(v, float) for v in value):
-        return html.escape("[" + ", ".join(f"{v:.4g}" for v in value) + "]")
     if isinstance(value, dict | list):
-        return html.escape(json.dumps(value, sort_keys=True))
+        return readable_html(value)  # a person reads it: never JSON
     return html.escape("" if value is None else str(value))
 
 
@@ -129,14 +130,28 @@ def _table(rows: list[tuple[Any, ...]], header: tuple[str, ...] = ()) -> str:
     return f"<table>{f'<tr>{head}</tr>' if head else ''}{body}</table>"
 
 
-def _metric_rows(metrics: dict) -> list[tuple[str, str, Any]]:
-    rows = []
-    for group, values in sorted(metrics.items()):
-        if isinstance(values, dict):
-            rows.extend((group, key, value) for key, value in sorted(values.items()))
-        else:
-            rows.append((group, "", values))
-    return rows
+def _fit_section(fit: dict | None) -> str:
+    """The fit of the program to the patient: refused (why, the three ranges, the fitting
+    offered) or fitted (what was scaled); empty for a program that fitted as it was."""
+    if not fit:
+        return ""
+    rows = [
+        ("the patient's knee range",
+         f"{span_text(*fit['knee_range_deg'], 'deg', 1)} ({fit['range_source']})"),
+        ("usable (the path keeps the margin inside it)", span_text(*fit["usable_deg"], "deg", 1)),
+        ("why the program does not fit as prescribed", fit["reason"]),
+    ]  # fmt: skip
+    if fit.get("applied"):
+        title = "Fitted to the patient"
+        rows += [(f"exercise {c['index']} ({c['exercise']}), {c['parameter']}",
+                  f"{c['prescribed_deg']:g} -> {c['fitted_deg']:g} deg")
+                 for c in fit["scaled"]]  # fmt: skip
+        rows.append(("how", fit["offer"]))
+    else:
+        title = "Refused before motion"
+        rows.append(("fitting", f"offered: {fit['offer']}" if fit.get("offer")
+                     else f"none ({fit.get('not_fittable') or 'no fitting found'})"))  # fmt: skip
+    return f"<h2>{title}</h2>" + _table(rows)
 
 
 def _img(png: bytes, caption: str) -> str:
@@ -190,6 +205,7 @@ def session_report(db: Database, session_id: int, out: Path | str | None = None)
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1>",
         _table(summary),
+        _fit_section(row.settings.get("fit")),
         "<h2>Settings</h2>",
         _table(settings),
         "<h2>Exercises</h2>",
@@ -207,7 +223,7 @@ def session_report(db: Database, session_id: int, out: Path | str | None = None)
             parts.append(f"<p>Refused before motion: {_cell(exercise.experiment.get('error'))}</p>")
             continue
         parts.append("<h4>Metrics</h4>")
-        parts.append(_table(_metric_rows(exercise.metrics), ("metric", "", "value")))
+        parts.append(metrics_table_html(exercise.metrics))
         images, problem = _exercise_figures(db, exercise.folder, f"{heading}, patient {code}")
         parts.append(f"<h4>Figures</h4>{images}" + (f"<p>{html.escape(problem)}</p>" if problem
                                                      else ""))  # fmt: skip
