@@ -44,6 +44,7 @@ WALL_CLOCK_MODULES = frozenset({
     "test_commissioning_canopen",
     "test_commissioning_deadman",
     "test_console_browser",
+    "test_console_refusal_browser",
     "test_console_runs",
     "test_distributed",
     "test_handoff",

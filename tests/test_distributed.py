@@ -5,6 +5,19 @@ one ``rehabpm node`` process and the loop in another. It must track the
 paper's movement 1 as well as ``paper_pid.toml`` in one process, and when the
 reference process dies the loop must hold its last reference and
 protective-stop within the configured age.
+
+The kill test acts on the running loop only: it waits until the loop's recording has a
+second segment (the loop has cycled for a second of its own time), not for a guessed
+wall-clock time after the dir appeared (the loop started cycling some 2 s after that
+here: the old 2 s wait stalled the reference about when the loop started). Its stall of
+the reference (0.05 s) is short of the age limit by 0.25 s (a copy of the deployment
+with a 0.3 s age), so the stall is a hold and only the kill is a stop; the hold is
+measured in the loop's trace (held 0.027-0.032 s here, idle or with every core busy).
+
+Still sensitive to load (why the module runs alone, ``WALL_CLOCK_MODULES``): the
+replay is exact only where each sample arrived within the 30 ms playout delay; a late
+one is held, and the test allows 1 % of the cycles held. Measured here: 1 held of
+17 981 idle, 1-3 with every core busy at nice 19 (the limit is 180).
 """
 
 from __future__ import annotations
@@ -106,26 +119,47 @@ def test_the_loop_replays_the_reference_at_a_constant_delay(movement_1):
     assert np.count_nonzero(~exact) <= playout["held_cycles"] + 50, (
         np.count_nonzero(~exact), playout,
     )  # fmt: skip
+    print(f"distributed: {playout['held_cycles']} of {got['time_s'].size} cycles held, "
+          f"offset {1e3 * playout['offset_s']:.2f} ms")  # fmt: skip
     assert playout["held_cycles"] <= 0.01 * got["time_s"].size
     # (The offset moves by microseconds while it settles: 10 µs at 30 mm/s is 0.3 µm,
     # against 20 µm per encoder count.)
     assert np.median(error) < 1e-6
 
 
-FREEZE_S = 0.07
+MAX_AGE_S = 0.3
+FREEZE_S = 0.05
+"""The kill test's age limit and stall. The stall must exceed the 30 ms playout delay to
+make a hold, stay short of the age (0.25 s to spare; the shipped 0.1 s age left a 0.07 s
+stall 30 ms), and short of the jump the reference makes when it resumes on its clock:
+here a 0.10 s stall resumed cleanly and a 0.12 s one tripped MOTOR_RUNAWAY, so 0.05 s
+leaves 0.05 s for the scheduler to resume the reference."""
+
+
+def with_age(tmp_path: Path, max_age_s: float) -> Path:
+    """A copy of the distributed deployment with ``max_input_age_s`` changed."""
+    text = DISTRIBUTED.read_text()
+    line = f"max_input_age_s = {SPEC['max_input_age_s']}"
+    assert line in text
+    path = tmp_path / "paper_pid_distributed_age.toml"
+    path.write_text(text.replace(line, f"max_input_age_s = {max_age_s}", 1))
+    return path
 
 
 def test_killing_the_reference_process_holds_then_protective_stops(tmp_path):
     killed_at = {}
+    out = tmp_path / "run"
+    second_segment = out / "loop" / "recording" / "recording_1.mcap"
 
     def kill_reference(processes):
-        # Once the loop runs (its recording exists), let it track 2 s, then stall the
-        # reference process for FREEZE_S (SIGSTOP: a sender late by less than the age
-        # limit), let it go on for 2 s, then kill -9.
+        # Once the loop has cycled for a second (its recording's second segment opened),
+        # stall the reference process for FREEZE_S (SIGSTOP: a sender late by less than
+        # the age limit), let it go on for 2 s, then kill -9.
         deadline = time.monotonic() + 120
-        while not (tmp_path / "loop").exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(2.0)
+        while not second_segment.exists():
+            assert time.monotonic() < deadline, "the loop did not run"
+            assert all(p.poll() is None for p in processes.values()), "a group ended"
+            time.sleep(0.02)
         processes["reference"].send_signal(signal.SIGSTOP)
         time.sleep(FREEZE_S)
         processes["reference"].send_signal(signal.SIGCONT)
@@ -133,25 +167,31 @@ def test_killing_the_reference_process_holds_then_protective_stops(tmp_path):
         processes["reference"].send_signal(signal.SIGKILL)
         killed_at["t"] = time.monotonic()
 
-    result = launch(DISTRIBUTED, duration_s=8.0, out_dir=tmp_path, on_started=kill_reference)
+    path = with_age(tmp_path, MAX_AGE_S)
+    result = launch(path, duration_s=8.0, out_dir=out, on_started=kill_reference)
     assert result["exit_codes"]["reference"] == -signal.SIGKILL
     assert result["exit_codes"]["loop"] == 0, result["logs"]["loop"][-3000:]
     loop = result["summaries"]["loop"]
-    events = json.loads((tmp_path / "loop" / "safety_events.json").read_text())
+    events = json.loads((out / "loop" / "safety_events.json").read_text())
     codes = [e["code"] for e in events]
-    # The stall made the loop hold (about FREEZE_S less the 30 ms playout delay) and
-    # then go on: neither stale nor, when the reference resumed, an acceleration fault.
-    # Only the kill stopped it.
-    assert loop["distributed"]["playout"]["ik"]["longest_hold_s"] >= FREEZE_S - 0.04
+    # Only the kill stopped the loop: the stall was neither stale nor, when the reference
+    # resumed, a fault.
     assert codes == ["REFERENCE_STALE"], events
     assert events[0]["reaction"] == "PROTECTIVE"
     assert loop["safety"]["final_mode"] == "PROTECTIVE_STOP"
-    trace = np.load(tmp_path / "loop" / "trace.npz")
+    trace = np.load(out / "loop" / "trace.npz")
     t = trace["time_s"]
     q_ref = trace["ik__q_ref"]
     changes = np.flatnonzero(np.any(np.diff(q_ref, axis=0) != 0.0, axis=1))
     last_new = t[changes[-1] + 1]
-    max_age = SPEC["max_input_age_s"]
+    max_age = MAX_AGE_S
+    # The stall made the loop hold its reference (about FREEZE_S less the 30 ms playout
+    # delay), then go on: the longest run of an unchanged reference before the kill's.
+    # (The playout's own longest_hold_s counts the kill's hold too.)
+    gaps_s = np.diff(t[changes + 1])
+    stall_hold_s = float(gaps_s.max()) - float(np.median(gaps_s))
+    print(f"distributed: the stall of {FREEZE_S} s held the loop's reference {stall_hold_s:.3f} s")
+    assert FREEZE_S - 0.04 <= stall_hold_s < max_age
     # Held from the last sample on, stopped once it was older than the configured age.
     assert last_new < events[0]["time_s"] <= last_new + max_age + 0.002
     assert events[0]["time_s"] - last_new >= max_age

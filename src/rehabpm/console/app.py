@@ -112,6 +112,11 @@ class SessionIn(_Input):
     program: str = Field(pattern=PROGRAM_PATTERN)
     duration_s: float | None = Field(default=None, gt=0.0, le=3600.0)
     seed: int | None = Field(default=None, ge=0, lt=2**32)
+    fit_to_patient: bool = Field(
+        default=False,
+        description="Run the program fitted to the patient's knee range (the fitting the "
+        "refusal offered): its knee angles scaled linearly into the usable range.",
+    )
 
 
 class SettingsIn(_Input):
@@ -333,6 +338,7 @@ def create_app(
     """
     from rehabpm.sessions import accounts, calibration, patients, programs, runner, settings
     from rehabpm.sessions.audit import audit
+    from rehabpm.sessions.fitting import ProgramDoesNotFitError
 
     config = config or ConsoleConfig()
     registry = LoginRegistry(config.session_lifetime_s)
@@ -395,6 +401,13 @@ def create_app(
     @app.exception_handler(SessionsError)
     async def refused(_request: Request, exc: SessionsError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=400)
+
+    @app.exception_handler(ProgramDoesNotFitError)
+    async def does_not_fit(_request: Request, exc: ProgramDoesNotFitError) -> JSONResponse:
+        # A 400 like any refusal, with the fit: the page shows the three ranges and the
+        # fitting offered (docs/console.md, "Starting a session").
+        body = {"detail": str(exc), "fit": exc.fit.to_dict()}
+        return JSONResponse(runner.json_safe(body), status_code=400)
 
     @app.exception_handler(RunBusyError)
     async def busy(_request: Request, exc: RunBusyError) -> JSONResponse:
@@ -587,11 +600,17 @@ def create_app(
     def session_start(request: Request, body: SessionIn) -> dict:
         login = _login(request)
         require_role(login, THERAPIST)
-        run = runs.start_session(
-            body.patient, body.program, operator=login.username, duration_s=body.duration_s,
-            seed=body.seed,
-        )  # fmt: skip
-        return run  # audited by the runner's run_session ("session.start")
+        try:
+            run = runs.start_session(
+                body.patient, body.program, operator=login.username,
+                duration_s=body.duration_s, seed=body.seed, fit_to_patient=body.fit_to_patient,
+            )  # fmt: skip
+        except ProgramDoesNotFitError as exc:
+            note(request, "session.refused", body.patient,
+                 {"program": body.program, "reason": str(exc)})  # fmt: skip
+            raise
+        # Audited by the runner's run_session ("session.start"; "session.fit" when fitted).
+        return run
 
     @app.get("/api/run")
     def run_state(request: Request) -> dict:

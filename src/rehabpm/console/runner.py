@@ -4,7 +4,8 @@ operator link (``python -m rehabpm.console.runner``; started by :mod:`.runs`).
 ::
 
     REHABPM_CONSOLE_DB=URL python -m rehabpm.console.runner --spec-file F --result-file R \\
-        --operator USER session --patient CODE --program NAME [--duration S] [--seed N]
+        --operator USER session --patient CODE --program NAME [--duration S] [--seed N] \\
+        [--fit-to-patient]
     REHABPM_CONSOLE_DB=URL python -m rehabpm.console.runner ... calibrate --patient CODE
 
 1. opens the database (the URL from the environment: it may hold a password);
@@ -81,6 +82,8 @@ def _parser() -> argparse.ArgumentParser:
     session.add_argument("--program", required=True)
     session.add_argument("--duration", type=float, default=None)
     session.add_argument("--seed", type=int, default=None)
+    session.add_argument("--fit-to-patient", action="store_true",
+                         help="Run the program fitted to the patient's knee range.")  # fmt: skip
     calibrate = commands.add_parser("calibrate")
     calibrate.add_argument("--patient", required=True)
     return parser
@@ -159,7 +162,7 @@ def _session(db: Any, channel: Any, args: argparse.Namespace) -> dict:
         db, args.patient, args.program, operator=args.operator, seed=args.seed,
         realtime=True, duration_s=args.duration,
         attachments_for=lambda _k, _planned: [channel.attachment()],
-        on_event=on_event, should_continue=should_continue,
+        on_event=on_event, should_continue=should_continue, fit_to_patient=args.fit_to_patient,
     )  # fmt: skip
     with db.session() as session:
         record = session.get(SessionRecord, session_id)

@@ -94,6 +94,9 @@ class RunState:
     STOPPING = "stopping"
     BETWEEN = "between"
     FINISHED = "finished"
+    REFUSED = "refused"
+    """Refused before motion: the program does not fit the patient (no run started), or
+    the session ended refused."""
     FAILED = "failed"
 
 
@@ -127,6 +130,8 @@ class _Run:
     heartbeat_gap_max_s: float = 0.0
     heartbeat_scheduling: str = ""
     rows: int = 0
+    fit: dict | None = None
+    """The fitting to the patient's range the therapist accepted (``ProgramFit.to_dict``)."""
     done: threading.Event = field(default_factory=threading.Event)
 
     @property
@@ -156,6 +161,7 @@ class _Run:
             "heartbeat_scheduling": self.heartbeat_scheduling,
             "result": self.result,
             "error": self.error,
+            "fit": self.fit,
         }
 
 
@@ -177,6 +183,7 @@ class RunManager:
         self._samples: deque = deque(maxlen=HISTORY_SAMPLES)
         self._seq = 0
         self._scenes: dict[tuple[str, str | None], SceneBuilder] = {}
+        self._refusal: dict | None = None
 
     # -- starting ----------------------------------------------------------------------
 
@@ -193,25 +200,49 @@ class RunManager:
         operator: str,
         duration_s: float | None = None,
         seed: int | None = None,
+        fit_to_patient: bool = False,
     ) -> dict:
         """Start ``program`` for ``patient``; returns :meth:`describe`'s dict.
+
+        The program is checked against the patient first
+        (:func:`rehabpm.sessions.fitting.program_fit`): one that does not fit is refused
+        before any run starts, and :meth:`describe` then gives ``state`` "refused" and the
+        ``refusal`` (the reason, the ranges, the fitting offered). ``fit_to_patient`` runs
+        the fitting offered instead (the run's ``fit`` says what was scaled).
 
         Raises:
             RunBusyError: a run is going (in this console, or a runner of an earlier
                 console is still alive).
+            rehabpm.sessions.fitting.ProgramDoesNotFitError: the program does not fit the
+                patient (and no fitting was asked for, or none is offered).
             rehabpm.sessions.SessionsError: an unknown patient or program.
         """
+        from rehabpm.sessions.fitting import ProgramDoesNotFitError, program_fit
         from rehabpm.sessions.programs import get_program
         from rehabpm.sessions.settings import get_setting
 
         # The engineer's robot if set, else the program's (as run_session chooses).
         robot = get_setting(self.db, "robot") or get_program(self.db, program).robot
+        self._refuse_if_busy()  # before the check: its planning holds the GIL for a while
+        fit = program_fit(self.db, program, patient, robot=robot)
+        fitted = fit_to_patient and fit.can_be_fitted
+        if not fit.fits and not fitted:
+            with self._lock:
+                self._refusal = {
+                    "state": RunState.REFUSED, "kind": "session", "patient": patient,
+                    "program": program, "operator": operator, "robot": robot,
+                    "refusal": fit.to_dict(), "error": None, "result": None, "fit": None,
+                }  # fmt: skip
+            raise ProgramDoesNotFitError(fit)
         args = ["session", "--patient", patient, "--program", program]
         if duration_s is not None:
             args += ["--duration", repr(float(duration_s))]
         if seed is not None:
             args += ["--seed", str(int(seed))]
-        return self._start("session", patient, program, operator, robot, args)
+        if fitted:
+            args.append("--fit-to-patient")
+        return self._start("session", patient, program, operator, robot, args,
+                           fit=fit.to_dict() if fitted else None)  # fmt: skip
 
     def start_calibration(self, patient: str, *, operator: str) -> dict:
         """Start the range-of-motion calibration of ``patient`` (the robot compliant, the
@@ -227,18 +258,22 @@ class RunManager:
 
         return get_setting(self.db, "robot") or DEFAULT_ROBOT
 
-    def _start(
-        self, kind: str, patient: str, program: str | None, operator: str, robot: str,
-        args: list[str],
-    ) -> dict:  # fmt: skip
-        from rehabpm.sessions.patients import get_patient
-
+    def _refuse_if_busy(self) -> None:
         with self._lock:
             if self._run is not None and self._run.active:
                 raise RunBusyError(
                     f"a {self._run.kind} of patient {self._run.patient} is going "
                     f"(runner pid {self._run.process.pid}); stop it first"
                 )
+
+    def _start(
+        self, kind: str, patient: str, program: str | None, operator: str, robot: str,
+        args: list[str], *, fit: dict | None = None,
+    ) -> dict:  # fmt: skip
+        from rehabpm.sessions.patients import get_patient
+
+        with self._lock:
+            self._refuse_if_busy()
             self._refuse_if_an_earlier_runner_lives()
             get_patient(self.db, patient)  # an unknown patient: SessionsError
             scene = self.scene_builder(robot, patient)
@@ -265,9 +300,10 @@ class RunManager:
                 )  # fmt: skip
             run = _Run(
                 kind, patient, program, operator, robot, process, spec_file, result_file,
-                log_file, scene,
+                log_file, scene, fit=fit,
             )  # fmt: skip
             self._run = run
+            self._refusal = None
             self._samples.clear()
             threading.Thread(target=self._watch, args=(run,), name="console-watch",
                              daemon=True).start()  # fmt: skip
@@ -369,9 +405,12 @@ class RunManager:
 
     def describe(self) -> dict:
         """The current (or last) run: state, patient, program, exercise, safety mode,
-        result; ``{"state": "idle"}`` before the first."""
+        result; ``{"state": "idle"}`` before the first; after a session refused before
+        start (and until the next run), ``{"state": "refused", "refusal": ...}``."""
         with self._lock:
-            run = self._run
+            run, refusal = self._run, self._refusal
+        if refusal is not None:
+            return dict(refusal)
         return {"state": RunState.IDLE} if run is None else run.describe()
 
     def events(self) -> list[dict]:
@@ -574,7 +613,12 @@ class RunManager:
             from rehabpm.sessions.runner import recover_sessions
 
             recover_sessions(self.db)  # its session, left "running": "aborted"
-        run.state = RunState.FAILED if run.error else RunState.FINISHED
+        if run.error:
+            run.state = RunState.FAILED
+        elif (run.result or {}).get("status") == "refused":
+            run.state = RunState.REFUSED  # refused before motion by the runner's own checks
+        else:
+            run.state = RunState.FINISHED
         run.done.set()
 
 

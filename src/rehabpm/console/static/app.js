@@ -28,6 +28,7 @@
     if (!response.ok) {
       const error = new Error((payload && payload.detail) || response.statusText);
       error.status = response.status;
+      error.payload = payload;  // e.g. a refused session's fit: its ranges, the fitting offered
       throw error;
     }
     return payload;
@@ -341,6 +342,42 @@
     view.draw();
     Object.values(plots).forEach((p) => p.draw());
     let lastState = null, lastEvents = "", lastRunKey = null, patients = [], programs = [];
+    let lastRefusal = "", refusalShown = null;
+
+    // The refusal of the last start (run.refusal: the program's fit to the patient) or of a
+    // session the runner refused (run.result.stop_reason); hidden for any other state.
+    function showRefusal(run) {
+      const fit = run.state === "refused" ? run.refusal || null : null;
+      const reason = run.state === "refused" ? (fit ? fit.reason : run.result && run.result.stop_reason) : null;
+      const key = JSON.stringify([fit, reason]);
+      if (key === lastRefusal) return;
+      lastRefusal = key;
+      refusalShown = fit;
+      $("run-refusal").hidden = !reason;
+      const list = $("run-refusal-ranges");
+      list.innerHTML = "";
+      for (const e of (fit ? fit.exercises : []).filter((x) => x.status !== "fits")) {
+        const item = document.createElement("li");
+        item.setAttribute("data-testid", "run-refusal-exercise");
+        item.textContent = e.status === "outside_range"
+          ? `exercise ${e.index} (${e.exercise}): prescribed ${e.asked_text} of knee flexion; ` +
+            `the patient's range ${fit.knee_range_text} (${fit.range_source}); usable ${fit.usable_text}`
+          : `exercise ${e.index} (${e.exercise}): ${e.reason}`;
+        list.appendChild(item);
+      }
+      text($("run-refusal-reason"), reason || "");
+      const offer = $("run-fit-offer"), fittable = !!(fit && fit.can_be_fitted);
+      text(offer, fittable ? `It can be fitted: ${fit.offer}.` : fit && fit.not_fittable ? `No fitting: ${fit.not_fittable}.` : "");
+      offer.hidden = !offer.textContent;
+      $("session-fit").hidden = !fittable;
+    }
+
+    // The fitting the therapist accepted for the current (or last) run: what was scaled.
+    function showFitted(fit) {
+      const shown = fit ? `Fitted to the patient's range: ${fit.offer}.` : "";
+      if ($("run-fitted").textContent !== shown) text($("run-fitted"), shown);
+      $("run-fitted").hidden = !fit;
+    }
     let calibration = null;
 
     function setError(message) { text($("run-error"), message || ""); }
@@ -496,6 +533,7 @@
       const active = ACTIVE.has(run.state), linked = active && run.state !== "starting";
       const patient = $("patient-select").value, program = $("program-select").value;
       $("session-start").disabled = active || !patient || !program;
+      $("session-fit").disabled = active;
       $("rom-calibrate").disabled = active || !patient;
       $("session-pause").disabled = !linked || run.paused || run.kind !== "session";
       $("session-resume").disabled = !linked || !run.paused;
@@ -507,6 +545,8 @@
       const run = message.run || { state: "idle" };
       text($("run-state"), run.state);
       text($("run-detail"), describeRun(run));
+      showRefusal(run);
+      showFitted(run.fit);
       if (message.scene) view.setScene(message.scene);
       const s = message.samples;
       const runKey = `${run.runner_pid || ""}`;
@@ -552,9 +592,23 @@
       if (e.key === " " && !typing) e.preventDefault();   // no button "clicked" by the space
     }, true);
 
-    $("session-start").addEventListener("click", async () => {
-      const run = await act("POST", "/api/sessions", { patient: $("patient-select").value, program: $("program-select").value });
-      if (run) { text($("run-state"), run.state); lastState = run.state; }
+    // Start; a program that does not fit the patient is refused before any run starts (400
+    // with its fit): the page shows why, with the three knee ranges, and the fitting offered.
+    async function startSession(patient, program, fitToPatient) {
+      setError("");
+      try {
+        const run = await api("POST", "/api/sessions", { patient, program, fit_to_patient: fitToPatient });
+        text($("run-state"), run.state); lastState = run.state;
+      } catch (error) {
+        if (error.payload && error.payload.fit) {
+          text($("run-state"), "refused");
+          showRefusal({ state: "refused", refusal: error.payload.fit });
+        } else setError(error.message);
+      }
+    }
+    $("session-start").addEventListener("click", () => startSession($("patient-select").value, $("program-select").value, false));
+    $("session-fit").addEventListener("click", () => {
+      if (refusalShown) startSession(refusalShown.patient, refusalShown.program, true);
     });
     $("session-notes-save").addEventListener("click", async () => {
       if (notesFor === null) return;
