@@ -63,7 +63,7 @@ def _differences(database, metadata) -> list:
 def test_a_new_file_gets_every_table_and_the_migration_agrees_with_the_models(db, tmp_path):
     tables = set(inspect(db.engine).get_table_names())
     assert tables == set(Base.metadata.tables) | {"alembic_version"}
-    assert len(Base.metadata.tables) == 10
+    assert len(Base.metadata.tables) == 12
     assert _differences(db, Base.metadata) == []
     # The comparison sees a difference when there is one: a column the migration lacks.
     altered = sa.MetaData()
@@ -147,7 +147,7 @@ def test_accounts_are_validated_and_an_inactive_one_cannot_log_in(db):
     ):  # fmt: skip
         with pytest.raises(SessionsError, match=field):
             create_account(db, *args, "long enough", by="engineer")
-    with pytest.raises(SessionsError, match="at least 8"):
+    with pytest.raises(SessionsError, match="at least 12"):
         create_account(db, "bea", "therapist", "short", by="engineer")
     assert authenticate(db, "ana.t", "therapist-pw") is not None
     with db.session() as session:
@@ -157,7 +157,7 @@ def test_accounts_are_validated_and_an_inactive_one_cannot_log_in(db):
 
 def test_only_an_engineer_changes_settings_and_each_change_is_audited(db):
     create_account(db, "ana.t", "therapist", "therapist-pw", by="root")
-    create_account(db, "eli.e", "engineer", "engineer-pw", by="root")
+    create_account(db, "eli.e", "engineer", "engineer-pw-1", by="root")
     assert get_setting(db, "deployment.patient_safety.force_limit_scale") == 1.0
     with pytest.raises(SessionsError, match="therapist; this needs a engineer"):
         set_setting(db, "robot", "paper", by="ana.t")

@@ -10,6 +10,7 @@ them); ``tests/test_sessions_db.py`` checks that they agree with these models.
 from __future__ import annotations
 
 from datetime import UTC, datetime
+from enum import StrEnum
 from typing import Any, ClassVar
 
 from sqlalchemy import (
@@ -31,6 +32,9 @@ __all__ = [
     "Account",
     "AuditEntry",
     "Base",
+    "ConsoleLogin",
+    "LoginEnd",
+    "LoginThrottle",
     "PatientRecord",
     "Program",
     "ProgramExercise",
@@ -39,6 +43,7 @@ __all__ = [
     "SessionExercise",
     "SessionRecord",
     "Setting",
+    "ThrottleKind",
     "UTCDateTime",
     "utc_now",
 ]
@@ -282,3 +287,71 @@ class Setting(Base):
     value: Mapped[Any] = mapped_column(JSON)
     updated_at: Mapped[datetime] = mapped_column(default=utc_now)
     updated_by: Mapped[str] = mapped_column(String(32))
+
+
+class LoginEnd(StrEnum):
+    """Why a console login ended (``ConsoleLogin.ended_reason``)."""
+
+    LOGOUT = "logout"
+    IDLE = "idle"
+    """No request for the configured idle time (``idle_timeout_s``)."""
+    LIFETIME = "lifetime"
+    """Older than the configured lifetime (``session_lifetime_s``)."""
+    PASSWORD_CHANGED = "password_changed"
+    """The account's password was changed from another login."""
+    ACCOUNT_CLOSED = "account_closed"
+    """The account was disabled or is gone."""
+
+
+class ConsoleLogin(Base):
+    """A login to the console: what its session cookie names (docs/console.md, "Security").
+
+    Kept in the database so that every console process of the database sees it and a
+    restart keeps it. The cookie holds a random login id; this table holds only its
+    SHA-256 (a copy of the database gives no usable cookie).
+    """
+
+    __tablename__ = "console_logins"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    username: Mapped[str] = mapped_column(String(32), index=True)
+    role: Mapped[str] = mapped_column(String(16))
+    remote: Mapped[str | None] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utc_now)
+    last_seen_at: Mapped[datetime] = mapped_column(default=utc_now)
+    """The login's last request (written at most every few seconds), for the idle time."""
+    must_change_password: Mapped[bool] = mapped_column(Boolean, default=False)
+    """Logged in with a one-time password: nothing but changing it is allowed."""
+    run_only: Mapped[bool] = mapped_column(Boolean, default=False)
+    """Ended for everything but the run it started (the password was changed elsewhere
+    while that run went on): it may watch and stop the run, then it ends."""
+    ended_at: Mapped[datetime | None]
+    ended_reason: Mapped[str | None] = mapped_column(String(32))
+    """A :class:`LoginEnd`'s value."""
+
+
+class ThrottleKind(StrEnum):
+    """What a login throttle counts the failures of."""
+
+    ACCOUNT = "account"
+    ADDRESS = "address"
+
+
+class LoginThrottle(Base):
+    """The failed logins of one account name or one client address, and when the next
+    attempt is allowed (``rehabpm.sessions.accounts``, docs/console.md's schedule)."""
+
+    __tablename__ = "login_throttle"
+
+    kind: Mapped[str] = mapped_column(String(16), primary_key=True)
+    """A :class:`ThrottleKind`'s value."""
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    """The user name as typed (an account that exists or not) or the client's address."""
+    failures: Mapped[int] = mapped_column(Integer, default=0)
+    """Failed attempts since the last success, unlock or quiet hour."""
+    last_failure_at: Mapped[datetime]
+    blocked_until: Mapped[datetime | None]
+    """No attempt is checked before this time (each is answered 429 at once)."""
+    refused: Mapped[int] = mapped_column(Integer, default=0)
+    """Attempts refused while blocked (audited once per block, counted here)."""

@@ -35,7 +35,10 @@ from rehabpm.sessions.patients import KNEE, get_patient, patient_model
 
 __all__ = [
     "KNEE_ANGLE_PARAMETERS",
+    "MAX_DESCRIPTION_CHARS",
+    "MAX_EXERCISES",
     "NAME_PATTERN",
+    "ROBOT_NAME_PATTERN",
     "PlannedExercise",
     "ProgramExerciseSpec",
     "ProgramSpec",
@@ -53,6 +56,13 @@ __all__ = [
 ]
 
 NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{1,63}$"
+ROBOT_NAME_PATTERN = r"^[a-z0-9_]{1,64}$"
+"""A robot is named by a bundled robot's name (``rehabpm.paths.robot_file_path``)."""
+MAX_EXERCISES = 20
+"""A program's exercises at most (the bundled ones have 1 and 3; a session of 20 is hours)."""
+MAX_DESCRIPTION_CHARS = 2000
+MAX_PARAMETERS = 32
+"""An exercise's parameters (and progressions) at most: more than any exercise has."""
 KNEE_ANGLE_PARAMETERS = ("knee_min_deg", "knee_max_deg", "knee_deg")
 """Exercise parameters that are knee flexion angles (deg): kept inside the patient's range."""
 ROM_MARGIN_DEG = CHECK_ROM_MARGIN_DEG + 1.0
@@ -77,10 +87,10 @@ class ProgramExerciseSpec(_Strict):
     """One exercise of a program: its name, mode (``None``: its default), parameters (the
     exercise's ``Parameters`` fields; the others take their defaults) and progression."""
 
-    exercise: str
-    mode: str | None = None
-    parameters: dict[str, Any] = Field(default_factory=dict)
-    progression: dict[str, ProgressionSpec] = Field(default_factory=dict)
+    exercise: str = Field(max_length=64)
+    mode: str | None = Field(default=None, max_length=32)
+    parameters: dict[str, Any] = Field(default_factory=dict, max_length=MAX_PARAMETERS)
+    progression: dict[str, ProgressionSpec] = Field(default_factory=dict, max_length=MAX_PARAMETERS)
 
 
 def _number_kind(annotation: Any) -> type | None:
@@ -170,9 +180,11 @@ class ProgramSpec(_Strict):
     """
 
     name: str = Field(pattern=NAME_PATTERN)
-    description: str = ""
-    robot: str = "upv_lab_config1"
-    exercises: list[ProgramExerciseSpec] = Field(min_length=1)
+    description: str = Field(default="", max_length=MAX_DESCRIPTION_CHARS)
+    robot: str = Field(default="upv_lab_config1", pattern=ROBOT_NAME_PATTERN)
+    """A bundled robot's name, never a path (a path, or a name that is not bundled, is
+    refused the same way whether such a file exists or not)."""
+    exercises: list[ProgramExerciseSpec] = Field(min_length=1, max_length=MAX_EXERCISES)
 
     @model_validator(mode="after")
     def _against_catalogue(self) -> ProgramSpec:
