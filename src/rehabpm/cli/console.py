@@ -4,6 +4,8 @@ The first start on a database without accounts (or ``--init``, which does not
 serve) creates the schema, the engineer account and the bundled programs, and
 prints the engineer's one-time password once. Serving beyond the loopback needs
 a configuration file with ``allow_remote = true`` and a TLS certificate and key.
+The database, its WAL and the data folder (runs, reports) are made readable by
+their owner only, and so is everything the console and its runners write.
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ import typer
 
 from rehabpm.cli.format import EXIT_ERROR, errors_to_exit, print_error, stdout
 
-__all__ = ["console", "register"]
+__all__ = ["WS_MAX_BYTES", "console", "register"]
+
+WS_MAX_BYTES = 4096
+"""The largest WebSocket message the console's server takes (uvicorn's default: 16 MiB)."""
 
 
 def _print_account(created: tuple[str, str] | None) -> None:
@@ -63,7 +68,8 @@ def console(
         typer.Option(
             "--config",
             metavar="FILE",
-            help="TOML: host, port, allow_remote, [tls] certfile and keyfile, session_lifetime_s.",
+            help="TOML: host, port, allow_remote, [tls] certfile and keyfile, session_lifetime_s, "
+            "idle_timeout_s.",
             show_default=False,
         ),
     ] = None,
@@ -81,6 +87,7 @@ def console(
     import os
 
     from rehabpm.console.config import ConsoleConfigError, check_binding, load_config
+    from rehabpm.console.security import OWNER_ONLY_UMASK, owner_only
     from rehabpm.sessions.accounts import initialise
     from rehabpm.sessions.db import DatabaseError, SessionsError, open_database
 
@@ -90,8 +97,15 @@ def console(
         port = port or settings.port
         if not init:
             check_binding(host, settings)  # before anything is created or printed
-        database = open_database(db or os.environ.get("REHABPM_DB"))
-        created = initialise(database)
+        # Before the database is made: its file and WAL are created for their owner only.
+        umask = os.umask(OWNER_ONLY_UMASK)
+        try:
+            database = open_database(db or os.environ.get("REHABPM_DB"))
+            owner_only(database)  # an older database, and folders made before this rule
+            created = initialise(database)
+        finally:
+            if init:  # the serving process keeps it (its runners inherit it)
+                os.umask(umask)
     if init:
         stdout.print(f"database: {database.url}", markup=False, highlight=False, soft_wrap=True)
         _print_account(created)
@@ -122,8 +136,9 @@ def _serve(database, settings, host: str, port: int) -> None:
     try:
         # A live feed stays open: shutting down waits for it 3 s at most; then the app's
         # shutdown stops a run that goes (category 1) before the heartbeat ends.
+        # A page's live-feed message is a few bytes ({"patient": CODE}): 4 KiB bounds one.
         uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio",
-                    timeout_graceful_shutdown=3, **tls)  # fmt: skip
+                    timeout_graceful_shutdown=3, ws_max_size=WS_MAX_BYTES, **tls)  # fmt: skip
     except OSError as exc:  # the port is taken, the address not ours
         print_error(f"{host}:{port}: {exc.strerror or exc}")
         raise typer.Exit(EXIT_ERROR) from None

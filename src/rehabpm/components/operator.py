@@ -400,10 +400,13 @@ class OperatorLink(Component):
 
     @property
     def report(self) -> dict:
-        """Rows published and dropped, the last command seen, the faults raised."""
+        """Rows published and dropped, the last command seen, the faults raised. Also when
+        the run failed before this component was configured (the report is read while that
+        failure is handled: it must not hide it)."""
+        commands = getattr(self, "_commands", None)
         return {
             "rows_published": getattr(self, "published", 0),
             "rows_dropped": getattr(self, "dropped", 0),
-            "last_command": self._commands.as_dict(),
+            "last_command": None if commands is None else commands.as_dict(),
             "faults": sorted(code.name for code in getattr(self, "_raised", ())),
         }

@@ -28,37 +28,61 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import re
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import FastAPI, Form, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import (
+    FastAPI,
+    Form,
+    HTTPException,
+    Query,
+    Request,
+    WebSocket,
+    WebSocketDisconnect,
+)
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 from starlette.middleware.sessions import SessionMiddleware
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rehabpm.console.config import ConsoleConfig
 from rehabpm.console.runs import NoRunError, RunBusyError, RunManager
 from rehabpm.console.security import (
+    CONTENT_SECURITY_POLICY,
     ENGINEER,
     THERAPIST,
     AccessGuard,
+    BodyLimit,
     Login,
     LoginRegistry,
+    SecurityHeaders,
     csrf_token,
     require_role,
     session_secret,
 )
+from rehabpm.geometry import GeometryFileError
 from rehabpm.paths import PATIENTS
 from rehabpm.sessions.db import Database, SessionsError
+from rehabpm.sessions.models import LoginEnd, utc_now
 
-__all__ = ["COOKIE", "LIVE_PERIOD_IDLE_S", "LIVE_PERIOD_S", "create_app"]
+__all__ = [
+    "CONTENT_SECURITY_POLICY",
+    "COOKIE",
+    "LIVE_PERIOD_IDLE_S",
+    "LIVE_PERIOD_S",
+    "MAX_ID",
+    "PAGE_LIMIT",
+    "create_app",
+]
 
 HERE = Path(__file__).resolve().parent
 COOKIE = "rehabpm_session"
@@ -68,14 +92,22 @@ LIVE_PERIOD_IDLE_S = 0.2
 CODE_PATTERN = r"^[A-Z]{1,4}-[0-9]{3,6}$"
 PROGRAM_PATTERN = r"^[a-z0-9][a-z0-9_-]{1,63}$"
 USERNAME_PATTERN = r"^[a-z][a-z0-9_.-]{2,31}$"
+MAX_ID = 2**63 - 1
+"""The largest id a path may name (SQLite's and PostgreSQL's 64-bit integers): a larger one
+is a 422, not an overflow in the database driver."""
+PAGE_LIMIT = 100
+"""A list's default page (``?limit=``, at most :data:`PAGE_LIMIT_MAX`; ``?offset=``); the
+answer's ``X-Total-Count`` header says how many there are in all."""
+PAGE_LIMIT_MAX = 500
+LIVE_MESSAGE_MAX_CHARS = 256
+"""The largest message the live feed takes from a page (``{"patient": CODE}``)."""
+LOGIN_CHECK_S = 1.0
+"""How often the live feed checks that its login still holds, s."""
 
-CONTENT_SECURITY_POLICY = (
-    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-    "img-src 'self' data:; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; "
-    "form-action 'self'"
-)
-"""Nothing from elsewhere, no inline script (the page's data comes as JSON elements);
-inline styles and ``data:`` images for the session reports' figures."""
+Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
+Limit = Annotated[int, Query(ge=1, le=PAGE_LIMIT_MAX, description="page size")]
+Offset = Annotated[int, Query(ge=0, le=MAX_ID, description="items skipped")]
+Code = Annotated[str, PathParam(pattern=CODE_PATTERN)]
 
 
 # --------------------------------------------------------------------------- #
@@ -106,11 +138,12 @@ class NotesIn(_Input):
 
 
 class SessionIn(_Input):
-    """Start a program for a patient (``duration_s`` caps each exercise: tests, demos)."""
+    """Start a program for a patient (``duration_s`` caps each exercise: tests, demos; a
+    whole number of the loop's 1 ms periods, 1 s at least)."""
 
     patient: str = Field(pattern=CODE_PATTERN)
     program: str = Field(pattern=PROGRAM_PATTERN)
-    duration_s: float | None = Field(default=None, gt=0.0, le=3600.0)
+    duration_s: float | None = Field(default=None, ge=1.0, le=3600.0, multiple_of=0.001)
     seed: int | None = Field(default=None, ge=0, lt=2**32)
     fit_to_patient: bool = Field(
         default=False,
@@ -134,8 +167,42 @@ class AccountIn(_Input):
 
 
 class PasswordIn(_Input):
+    """A password change; the new one's rules (``rehabpm.sessions.accounts.check_password``)
+    are checked there: 400 with the rule broken."""
+
     current: str = Field(min_length=1, max_length=256)
-    new: str = Field(min_length=8, max_length=256)
+    new: str = Field(min_length=1, max_length=256)
+
+
+class ErrorOut(BaseModel):
+    """Every refusal's body: what was wrong and where."""
+
+    detail: str
+
+
+class FieldErrorOut(BaseModel):
+    field: str
+    message: str
+
+
+class InvalidOut(BaseModel):
+    """A 422's body: ``detail`` in one line, and each field's error."""
+
+    detail: str
+    errors: list[FieldErrorOut]
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorOut, "description": "Refused: the message says what and where"},
+    401: {"model": ErrorOut, "description": "Not logged in, or the login ended"},
+    403: {"model": ErrorOut, "description": "Not allowed (role, CSRF, origin, one-time password)"},
+    404: {"model": ErrorOut, "description": "No such thing"},
+    409: {"model": ErrorOut, "description": "A run goes, or none does"},
+    413: {"model": ErrorOut, "description": "Body too large"},
+    422: {"model": InvalidOut, "description": "Invalid input: the fields and the reasons"},
+    429: {"model": ErrorOut, "description": "Too many failed logins: wait (Retry-After)"},
+}
+"""The refusals every route may answer, in its OpenAPI description (one error shape)."""
 
 
 SETTING_KEYS = {
@@ -206,11 +273,25 @@ def _program_json(program: Any) -> dict:
     }  # fmt: skip
 
 
+def _count(db: Database, query: Any) -> int:
+    """How many rows ``query`` (a ``select``) finds."""
+    from sqlalchemy import func, select
+
+    with db.session() as session:
+        return int(session.scalar(select(func.count()).select_from(query.subquery())) or 0)
+
+
+def _paged(response: Response, total: int) -> None:
+    response.headers["X-Total-Count"] = str(total)
+
+
 def _sessions(
-    db: Database, code: str | None = None, session_id: int | None = None, *, full: bool = False
-) -> list:
-    """The sessions (newest first, at most 200) as the history lists them; ``full`` adds
-    their settings, exercises (metrics, parameters) and safety events."""
+    db: Database, code: str | None = None, session_id: int | None = None, *, full: bool = False,
+    limit: int = 200, offset: int = 0, response: Response | None = None,
+) -> list:  # fmt: skip
+    """The sessions (newest first, ``limit`` of them from ``offset``) as the history lists
+    them; ``full`` adds their settings, exercises (metrics, parameters) and safety events;
+    ``response`` gets the ``X-Total-Count`` header."""
     from sqlalchemy import select
     from sqlalchemy.orm import joinedload, selectinload
 
@@ -230,8 +311,10 @@ def _sessions(
             query = query.join(PatientRecord).where(PatientRecord.code == code)
         if session_id is not None:
             query = query.where(SessionRecord.id == session_id)
+        if response is not None:
+            _paged(response, _count(db, query.with_only_columns(SessionRecord.id)))
         out = []
-        for record in session.scalars(query.limit(200)):
+        for record in session.scalars(query.limit(limit).offset(offset)):
             item = {
                 "id": record.id, "patient": record.patient.code,
                 "program": record.program.name, "operator": record.operator,
@@ -294,55 +377,49 @@ def _report(db: Database, session: dict) -> Path:
     return path
 
 
-class _SecurityHeaders:
-    """Adds the pages' security headers (CSP, no sniffing, no framing, no referrer)."""
-
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-
-        async def send_with_headers(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                headers = list(message.get("headers", []))
-                headers += [
-                    (b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
-                    (b"x-content-type-options", b"nosniff"),
-                    (b"x-frame-options", b"DENY"),
-                    # Not no-referrer: with it a browser sends "Origin: null" on a form's
-                    # POST, which the CSRF guard refuses.
-                    (b"referrer-policy", b"same-origin"),
-                    (b"cache-control", b"no-store"),
-                ]
-                message = {**message, "headers": headers}
-            await send(message)
-
-        await self.app(scope, receive, send_with_headers)
-
-
 # --------------------------------------------------------------------------- #
 # The application
 # --------------------------------------------------------------------------- #
 
 
 def create_app(
-    db: Database, *, config: ConsoleConfig | None = None, runs: RunManager | None = None
+    db: Database,
+    *,
+    config: ConsoleConfig | None = None,
+    runs: RunManager | None = None,
+    clock: Callable[[], datetime] = utc_now,
 ) -> FastAPI:
     """The console for ``db`` (an open :class:`rehabpm.sessions.Database`).
 
-    ``config``: where it is served matters for its cookies (``Secure`` under TLS) and
-    the login's lifetime. ``runs``: the run manager (default: a new one for ``db``).
+    ``config``: where it is served matters for its cookies (``Secure`` under TLS), the
+    login's lifetime and idle time. ``runs``: the run manager (default: a new one for
+    ``db``). ``clock``: the present time (UTC) the logins and the login throttle go by
+    (tests move it on).
     """
     from rehabpm.sessions import accounts, calibration, patients, programs, runner, settings
     from rehabpm.sessions.audit import audit
     from rehabpm.sessions.fitting import ProgramDoesNotFitError
 
     config = config or ConsoleConfig()
-    registry = LoginRegistry(config.session_lifetime_s)
+    registry = LoginRegistry(
+        db, idle_s=config.idle_timeout_s, lifetime_s=config.session_lifetime_s, clock=clock
+    )
     runs = runs or RunManager(db)
+    # The login that started the run that goes on (runner pid, login id): it neither idles
+    # out nor ends with a password change made elsewhere before its run ends.
+    run_login: dict[str, Any] = {"pid": None, "sid": None}
+
+    def run_holder() -> str | None:
+        pid = run_login["pid"]
+        if pid is None or not runs.active or runs.describe().get("runner_pid") != pid:
+            return None
+        return run_login["sid"]
+
+    registry.run_holder = run_holder
+
+    def hold_run(login: Login, run: dict) -> dict:
+        run_login.update(pid=run.get("runner_pid"), sid=login.sid)
+        return run
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -351,19 +428,21 @@ def create_app(
 
     app = FastAPI(
         title="rehabpm console", docs_url=None, redoc_url=None, openapi_url=None,
-        lifespan=lifespan,
+        lifespan=lifespan, responses=ERROR_RESPONSES,
     )  # fmt: skip
     app.state.db = db
     app.state.runs = runs
     app.state.registry = registry
     app.state.config = config
-    # Outermost last: the session's cookie is read before the guard asks for the login.
+    # Outermost last: the session's cookie is read before the guard asks for the login; a
+    # body is bounded before anything parses it; every answer gets the headers.
     app.add_middleware(AccessGuard, registry=registry, secure=config.secure)
+    app.add_middleware(BodyLimit)
     app.add_middleware(
         SessionMiddleware, secret_key=session_secret(db.data_dir), session_cookie=COOKIE,
         max_age=int(config.session_lifetime_s), same_site="strict", https_only=config.secure,
     )  # fmt: skip
-    app.add_middleware(_SecurityHeaders)
+    app.add_middleware(SecurityHeaders)
     app.mount("/static", StaticFiles(directory=HERE / "static"), name="static")
     templates = Jinja2Templates(directory=HERE / "templates")
 
@@ -417,13 +496,32 @@ def create_app(
     async def no_run(_request: Request, exc: NoRunError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=409)
 
+    @app.exception_handler(GeometryFileError)
+    async def bad_robot(_request: Request, exc: GeometryFileError) -> JSONResponse:
+        # A robot named by a program or a setting that is not a bundled robot file (a
+        # database written before names were checked): the input's fault, not the server's.
+        return JSONResponse({"detail": f"robot: {exc}"}, status_code=400)
+
     # -- login ------------------------------------------------------------------------
+
+    ended_notice = {
+        LoginEnd.IDLE: f"Your login ended after {config.idle_timeout_s / 60:.0f} min without "
+        "activity. Log in again.",
+        LoginEnd.LIFETIME: f"Your login ended after {config.session_lifetime_s / 3600:.0f} h. "
+        "Log in again.",
+        LoginEnd.PASSWORD_CHANGED: "Your login ended: the account's password was changed. "
+        "Log in again with the new one.",
+        LoginEnd.ACCOUNT_CLOSED: "Your login ended: the account was closed.",
+    }
 
     @app.get("/login", response_class=HTMLResponse)
     def login_page(request: Request) -> Response:
-        if registry.get(request.session.get("sid")) is not None:
+        sid = request.session.get("sid")
+        if registry.get(sid) is not None:
             return RedirectResponse("/", status_code=303)
-        return page(request, "login.html", error=None)
+        notice = ended_notice.get(registry.ended(sid)) if sid is not None else None
+        request.session.pop("sid", None)  # said once
+        return page(request, "login.html", error=None, notice=notice)
 
     @app.post("/login", response_class=HTMLResponse)
     def login_submit(
@@ -432,22 +530,34 @@ def create_app(
         password: Annotated[str, Form(max_length=256)] = "",
     ) -> Response:
         username = username.strip()
+        name = username if re.fullmatch(USERNAME_PATTERN, username) else None
+        address = _remote(request)
+        now = clock()
+        blocked = accounts.login_blocked(db, name, address, now=now)  # audited there, once
+        if blocked is not None:
+            answer = page(request, "login.html", status_code=429, error=blocked.message)
+            answer.headers["Retry-After"] = str(max(1, math.ceil(blocked.retry_after_s)))
+            return answer
         account = None
-        if re.fullmatch(USERNAME_PATTERN, username) and password:
-            account = accounts.authenticate(db, username, password)
+        if name is not None and password:
+            account = accounts.authenticate(db, name, password)
         if account is None:
+            counts = accounts.record_login_failure(db, name, address, now=now)
             audit(db, username[:32] or "(none)", "login.refused", username[:64],
-                  None, remote=_remote(request))  # fmt: skip
+                  {"failures": counts}, remote=address)  # fmt: skip
             return page(request, "login.html", status_code=401,
                         error="Wrong user name or password.")  # fmt: skip
-        login = registry.open(account.username, account.role)
+        accounts.record_login_success(db, account.username)
+        login = registry.open(account.username, account.role, remote=address,
+                              must_change_password=account.must_change_password)  # fmt: skip
         request.session.clear()
         request.session["sid"] = login.sid
         request.session["csrf"] = None  # a new token for the logged-in session
         csrf_token(request.session)
         audit(db, account.username, "login", account.username, {"role": account.role},
-              remote=_remote(request))  # fmt: skip
-        return RedirectResponse("/", status_code=303)
+              remote=address)  # fmt: skip
+        return RedirectResponse("/password" if login.must_change_password else "/",
+                                status_code=303)  # fmt: skip
 
     @app.post("/logout")
     def logout(request: Request) -> Response:
@@ -457,17 +567,24 @@ def create_app(
         note(request, "logout", login.username)
         return RedirectResponse("/login", status_code=303)
 
+    @app.get("/password", response_class=HTMLResponse)
+    def password_page(request: Request) -> Response:
+        login = _login(request)
+        from rehabpm.sessions.accounts import MIN_PASSWORD_LENGTH
+
+        return page(request, "password.html", min_length=MIN_PASSWORD_LENGTH,
+                    data={"user": login.username, "role": login.role,
+                          "must_change_password": login.must_change_password})  # fmt: skip
+
     # -- pages -------------------------------------------------------------------------
 
     @app.get("/", response_class=HTMLResponse)
     def therapist_view(request: Request) -> Response:
         login = _login(request)
-        account = accounts.get_account(db, login.username)
         # The history is in the page itself (shown before any script runs); the script
         # refreshes it when a run ends.
         return page(request, "index.html", bases=_bases(), history=_sessions(db), data={
             "user": login.username, "role": login.role,
-            "must_change_password": bool(account and account.must_change_password),
         })  # fmt: skip
 
     @app.get("/patient-view", response_class=HTMLResponse)
@@ -485,7 +602,7 @@ def create_app(
                     data={"user": login.username, "role": login.role})  # fmt: skip
 
     @app.get("/sessions/{session_id}/report", response_class=HTMLResponse)
-    def report_page(request: Request, session_id: int) -> Response:
+    def report_page(request: Request, session_id: Id) -> Response:
         _login(request)
         found = _sessions(db, session_id=session_id)
         if not found:
@@ -503,15 +620,43 @@ def create_app(
     @app.post("/api/account/password")
     def change_password(request: Request, body: PasswordIn) -> dict:
         login = _login(request)
+        address = _remote(request)
+        # A wrong current password is a failed login: a copied cookie is no oracle.
+        blocked = accounts.login_blocked(db, login.username, address, now=clock())
+        if blocked is not None:
+            raise HTTPException(
+                status_code=429,
+                detail=blocked.message,
+                headers={"Retry-After": str(max(1, math.ceil(blocked.retry_after_s)))},
+            )
         if accounts.authenticate(db, login.username, body.current) is None:
+            accounts.record_login_failure(db, login.username, address, now=clock())
             raise HTTPException(status_code=400, detail="current: wrong password")
-        accounts.set_password(db, login.username, body.new)  # audited there
-        return {"changed": True}
+        accounts.set_password(db, login.username, body.new)  # the rules; audited there
+        registry.password_changed(login.sid)
+        ended, kept = registry.close_user(login.username, reason=LoginEnd.PASSWORD_CHANGED,
+                                          keep=login.sid)  # fmt: skip
+        note(request, "account.logins_ended", login.username,
+             {"ended": ended, "kept_for_their_run": kept})  # fmt: skip
+        return {"changed": True, "other_logins_ended": ended, "kept_for_their_run": kept}
+
+    def page_of(model: Any, order: Any, limit: int, offset: int, response: Response) -> list:
+        from sqlalchemy import select
+
+        query = select(model).order_by(order)
+        _paged(response, _count(db, query))
+        with db.session() as session:
+            return list(session.scalars(query.limit(limit).offset(offset)))
 
     @app.get("/api/patients")
-    def patient_list(request: Request) -> list[dict]:
+    def patient_list(
+        request: Request, response: Response, limit: Limit = PAGE_LIMIT, offset: Offset = 0
+    ) -> list[dict]:
         _login(request)
-        return [_patient_json(p) for p in patients.list_patients(db)]
+        from rehabpm.sessions.models import PatientRecord
+
+        found = page_of(PatientRecord, PatientRecord.code, limit, offset, response)
+        return [_patient_json(p) for p in found]
 
     @app.post("/api/patients", status_code=201)
     def patient_add(request: Request, body: PatientIn) -> dict:
@@ -525,7 +670,7 @@ def create_app(
         return _patient_json(record)
 
     @app.get("/api/patients/{code}")
-    def patient_get(request: Request, code: str) -> dict:
+    def patient_get(request: Request, code: Code) -> dict:
         _login(request)
         record = patients.get_patient(db, code)
         return {
@@ -534,7 +679,7 @@ def create_app(
         }
 
     @app.get("/api/patients/{code}/progress")
-    def patient_progress(request: Request, code: str) -> list[dict]:
+    def patient_progress(request: Request, code: Code) -> list[dict]:
         _login(request)
         from rehabpm.sessions.report import progress
 
@@ -542,25 +687,29 @@ def create_app(
         return runner.json_safe(progress(db, code))
 
     @app.post("/api/patients/{code}/calibrate", status_code=202)
-    def calibrate(request: Request, code: str) -> dict:
+    def calibrate(request: Request, code: Code) -> dict:
         login = _login(request)
         require_role(login, THERAPIST)
-        run = runs.start_calibration(code, operator=login.username)
+        run = hold_run(login, runs.start_calibration(code, operator=login.username))
         note(request, "rom.calibrate.start", code, {"runner_pid": run["runner_pid"]})
         return run
 
     @app.post("/api/calibrations/{calibration_id}/accept")
-    def calibration_accept(request: Request, calibration_id: int) -> dict:
+    def calibration_accept(request: Request, calibration_id: Id) -> dict:
         login = _login(request)
         accepted = calibration.accept_calibration(db, calibration_id, by=login.username)
         return _calibration_json(accepted)
 
     @app.get("/api/programs")
-    def program_list(request: Request) -> list[dict]:
+    def program_list(
+        request: Request, response: Response, limit: Limit = PAGE_LIMIT, offset: Offset = 0
+    ) -> list[dict]:
         _login(request)
-        return [_program_json(p) for p in programs.list_programs(db)]
+        from rehabpm.sessions.models import Program
 
-    @app.post("/api/programs", status_code=201)
+        return [_program_json(p) for p in page_of(Program, Program.name, limit, offset, response)]
+
+    @app.post("/api/programs", status_code=201, openapi_extra=PROGRAM_BODY)
     async def program_add(request: Request) -> dict:
         login = _login(request)
         try:
@@ -576,12 +725,19 @@ def create_app(
     # -- the API: sessions and the run ------------------------------------------------
 
     @app.get("/api/sessions")
-    def session_list(request: Request, patient: str | None = None) -> list[dict]:
+    def session_list(
+        request: Request,
+        response: Response,
+        patient: Annotated[str | None, Query(pattern=CODE_PATTERN)] = None,
+        limit: Limit = PAGE_LIMIT,
+        offset: Offset = 0,
+    ) -> list[dict]:
         _login(request)
-        return runner.json_safe(_sessions(db, code=patient))
+        found = _sessions(db, code=patient, limit=limit, offset=offset, response=response)
+        return runner.json_safe(found)
 
     @app.get("/api/sessions/{session_id}")
-    def session_get(request: Request, session_id: int) -> dict:
+    def session_get(request: Request, session_id: Id) -> dict:
         _login(request)
         found = _sessions(db, session_id=session_id, full=True)
         if not found:
@@ -589,7 +745,7 @@ def create_app(
         return runner.json_safe(found[0])
 
     @app.post("/api/sessions/{session_id}/notes")
-    def session_notes(request: Request, session_id: int, body: NotesIn) -> dict:
+    def session_notes(request: Request, session_id: Id, body: NotesIn) -> dict:
         login = _login(request)
         require_role(login, THERAPIST)
         # SessionsError (no such session): 400; audited by set_session_notes ("session.notes").
@@ -610,7 +766,7 @@ def create_app(
                  {"program": body.program, "reason": str(exc)})  # fmt: skip
             raise
         # Audited by the runner's run_session ("session.start"; "session.fit" when fitted).
-        return run
+        return hold_run(login, run)
 
     @app.get("/api/run")
     def run_state(request: Request) -> dict:
@@ -673,13 +829,34 @@ def create_app(
         return settings_get(request)
 
     @app.get("/api/accounts")
-    def account_list(request: Request) -> list[dict]:
+    def account_list(
+        request: Request, response: Response, limit: Limit = PAGE_LIMIT, offset: Offset = 0
+    ) -> list[dict]:
         require_role(_login(request), ENGINEER)
-        return [
-            {"username": a.username, "role": a.role, "active": a.active,
-             "must_change_password": a.must_change_password, "created_at": _iso(a.created_at)}
-            for a in accounts.list_accounts(db)
-        ]  # fmt: skip
+        from rehabpm.sessions.models import Account
+
+        throttled = accounts.throttle_states(db, now=clock())
+        out = []
+        for a in page_of(Account, Account.username, limit, offset, response):
+            state = throttled.get(a.username)
+            out.append({
+                "username": a.username, "role": a.role, "active": a.active,
+                "must_change_password": a.must_change_password, "created_at": _iso(a.created_at),
+                "failed_logins": 0 if state is None else state.failures,
+                "locked_until": None if state is None else _iso(state.blocked_until),
+            })  # fmt: skip
+        return out
+
+    @app.post("/api/accounts/{username}/unlock")
+    def account_unlock(
+        request: Request, username: Annotated[str, PathParam(pattern=USERNAME_PATTERN)]
+    ) -> dict:
+        login = _login(request)
+        require_role(login, ENGINEER)
+        failures = accounts.unlock_account(
+            db, username, by=login.username, remote=_remote(request)
+        )  # audited there
+        return {"username": username, "failed_logins_cleared": failures}
 
     @app.post("/api/accounts", status_code=201)
     def account_add(request: Request, body: AccountIn) -> dict:
@@ -699,11 +876,15 @@ def create_app(
 
         async def listen() -> None:
             while True:
-                message = await websocket.receive_json()
-                code = message.get("patient") if isinstance(message, dict) else None
-                if code is None or re.fullmatch(CODE_PATTERN, str(code)):
-                    wanted["patient"] = code
-                    wanted["builder"] = await run_in_threadpool(_idle_scene, code)
+                message = await websocket.receive()
+                if message["type"] == "websocket.disconnect":
+                    raise WebSocketDisconnect(message.get("code", 1000))
+                code, problem = _live_request(message.get("text"))
+                if problem is not None:  # a page of ours never sends one: say so and end
+                    await websocket.close(code=1003, reason=f"message: {problem}"[:120])
+                    return
+                wanted["patient"] = code
+                wanted["builder"] = await run_in_threadpool(_idle_scene, code)
 
         def _idle_scene(code: str | None):
             try:
@@ -715,12 +896,14 @@ def create_app(
         listener = asyncio.create_task(listen())
         seq = 0
         loop = asyncio.get_running_loop()
-        due = loop.time()
+        due = checked = loop.time()
         try:
             while not listener.done():
-                if registry.get(login.sid) is None:  # logged out meanwhile
-                    await websocket.close(code=4401, reason="logged out")
-                    return
+                if loop.time() - checked >= LOGIN_CHECK_S:  # logged out, idle, ... meanwhile
+                    checked = loop.time()
+                    if await run_in_threadpool(registry.get, login.sid) is None:
+                        await websocket.close(code=4401, reason="login ended")
+                        return
                 message = runs.live_message(seq, idle_scene=wanted["builder"])
                 seq = message["seq"]
                 await websocket.send_text(json.dumps(runner.json_safe(message), allow_nan=False))
@@ -736,4 +919,46 @@ def create_app(
             with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError):
                 await listener
 
+    def openapi() -> dict[str, Any]:
+        # Served nowhere (openapi_url=None): the tests fuzz the API from it. The programs'
+        # body is read by hand (its errors name the exercise), so its schema is added here.
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, routes=app.routes)
+            program = programs.ProgramSpec.model_json_schema(
+                ref_template="#/components/schemas/{model}"
+            )
+            found = schema.setdefault("components", {}).setdefault("schemas", {})
+            found.update(program.pop("$defs", {}))
+            found["ProgramSpec"] = program
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+PROGRAM_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ProgramSpec"}}},
+    }
+}
+
+
+def _live_request(text: str | None) -> tuple[str | None, str | None]:
+    """A page's message to the live feed, ``{"patient": CODE or null}``: ``(code, None)``,
+    or ``(None, what is wrong)``."""
+    if text is None:
+        return None, "expected text (JSON), got binary data"
+    if len(text) > LIVE_MESSAGE_MAX_CHARS:
+        return None, f"longer than {LIVE_MESSAGE_MAX_CHARS} characters"
+    try:
+        parsed = json.loads(text)
+    except (ValueError, RecursionError):
+        return None, "not JSON"
+    if not isinstance(parsed, dict) or set(parsed) != {"patient"}:
+        return None, 'expected {"patient": CODE or null}'
+    code = parsed["patient"]
+    if code is not None and not (isinstance(code, str) and re.fullmatch(CODE_PATTERN, code)):
+        return None, f"patient: not a patient's code ({CODE_PATTERN})"
+    return code, None

@@ -1,11 +1,12 @@
-"""The console's configuration: where it listens, TLS, remote access, the login's lifetime.
+"""The console's configuration: where it listens, TLS, remote access, the login's times.
 
 An optional TOML file (``rehabpm console --config FILE``)::
 
     host = "0.0.0.0"            # default 127.0.0.1
     port = 8443                 # default 8080
     allow_remote = true         # default false: only a loopback address may be bound
-    session_lifetime_s = 28800  # a login lasts 8 h (default)
+    session_lifetime_s = 28800  # a login lasts 8 h at most (default)
+    idle_timeout_s = 1800       # and ends after 30 min without a request (default)
 
     [tls]
     certfile = "/etc/rehabpm/console.crt"
@@ -64,7 +65,12 @@ class ConsoleConfig(BaseModel):
     allow_remote: bool = False
     tls: TlsConfig | None = None
     session_lifetime_s: Annotated[float, Field(gt=0.0, le=7 * 24 * 3600.0)] = 8 * 3600.0
-    """How long a login lasts, s (the signed cookie's age is checked against it)."""
+    """How long a login lasts at most, s (a working day; the signed cookie's age is checked
+    against it too). A login whose run goes on does not end (docs/console.md)."""
+    idle_timeout_s: Annotated[float, Field(ge=60.0, le=24 * 3600.0)] = 30 * 60.0
+    """A login ends after this long without a request, s (30 min: a console left open in a
+    treatment room is closed before the next patient's session; OWASP's 15-30 min for a
+    low-risk application). Not while its run goes on."""
 
     @property
     def secure(self) -> bool:

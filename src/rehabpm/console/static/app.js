@@ -34,6 +34,18 @@
     return payload;
   }
 
+  // Every page of a list (the API pages its lists: ?limit=&offset=, X-Total-Count).
+  async function apiAll(path, pageSize = 500, maxPages = 20) {
+    const all = [];
+    for (let k = 0; k < maxPages; k += 1) {
+      const sep = path.includes("?") ? "&" : "?";
+      const page = await api("GET", `${path}${sep}limit=${pageSize}&offset=${all.length}`);
+      all.push(...page);
+      if (page.length < pageSize) break;
+    }
+    return all;
+  }
+
   function text(element, value) { if (element) element.textContent = value; }
   function fmt(value, digits) {
     return value === null || value === undefined || Number.isNaN(value) ? "–" : Number(value).toFixed(digits);
@@ -69,7 +81,11 @@
         rehabpm.live = message;
         onMessage(message);
       };
-      socket.onclose = () => { setTimeout(open, 1000); };
+      socket.onclose = (event) => {
+        // 4401: the login ended (logged out, idle, password changed): the login page says why.
+        if (event.code === 4401) { window.location.assign("/login"); return; }
+        setTimeout(open, 1000);
+      };
     }
     open();
     return {
@@ -383,7 +399,7 @@
     function setError(message) { text($("run-error"), message || ""); }
 
     async function loadPatients(select) {
-      patients = await api("GET", "/api/patients");
+      patients = await apiAll("/api/patients");
       const chooser = $("patient-select"), keep = select || chooser.value;
       chooser.innerHTML = '<option value="">choose a patient</option>';
       for (const p of patients) {
@@ -396,7 +412,7 @@
     }
 
     async function loadPrograms() {
-      programs = await api("GET", "/api/programs");
+      programs = await apiAll("/api/programs");
       const chooser = $("program-select");
       chooser.innerHTML = "";
       for (const p of programs) {
@@ -448,7 +464,7 @@
     }
 
     async function loadHistory() {
-      const sessions = await api("GET", "/api/sessions");
+      const sessions = await api("GET", "/api/sessions?limit=200");
       if (sessions.length) {
         const newest = sessions.reduce((a, b) => (b.id > a.id ? b : a));
         notesSession(newest.id, newest.notes);
@@ -644,16 +660,6 @@
         await loadPatients(p.code);
       } catch (error) { text($("patient-error"), error.message); }
     });
-    if (pageData.must_change_password) $("password-panel").hidden = false;
-    $("password-form").addEventListener("submit", async (e) => {
-      e.preventDefault();
-      try {
-        await api("POST", "/api/account/password", { current: e.target.current.value, new: e.target.new.value });
-        text($("password-status"), "Changed."); e.target.reset();
-        setTimeout(() => { $("password-panel").hidden = true; }, 1500);
-      } catch (error) { text($("password-status"), error.message); }
-    });
-
     // The history came with the page; it is loaded again when a run ends.
     Promise.all([loadPrograms(), loadPatients(), loadHistory()]).catch((e) => setError(e.message));
   }
@@ -683,6 +689,21 @@
     });
   }
 
+  // -- the password -------------------------------------------------------------------------------
+
+  function passwordView() {
+    $("password-form").addEventListener("submit", async (e) => {
+      e.preventDefault();
+      const status = $("password-status");
+      status.classList.remove("error");
+      try {
+        await api("POST", "/api/account/password", { current: e.target.current.value, new: e.target.new.value });
+        text(status, "Changed."); e.target.reset();
+        $("password-continue").hidden = false;
+      } catch (error) { status.classList.add("error"); text(status, error.message); }
+    });
+  }
+
   // -- the engineer's settings --------------------------------------------------------------------
 
   function settingsView() {
@@ -695,12 +716,30 @@
       form.force_limit_scale.value = s.force_limit_scale;
     }
     async function loadAccounts() {
-      const body = $("accounts-body"), list = await api("GET", "/api/accounts");
+      const body = $("accounts-body"), list = await apiAll("/api/accounts");
       body.innerHTML = "";
       for (const a of list) {
         const row = document.createElement("tr");
-        for (const value of [a.username, a.role, a.active ? "yes" : "no", a.must_change_password ? "not yet changed" : ""]) {
+        row.setAttribute("data-testid", "account-row");
+        row.dataset.username = a.username;
+        const logins = a.locked_until ? `locked until ${new Date(a.locked_until).toLocaleTimeString([], { hour12: false })} (${a.failed_logins} failed)`
+          : (a.failed_logins ? `${a.failed_logins} failed` : "");
+        for (const value of [a.username, a.role, a.active ? "yes" : "no", a.must_change_password ? "not yet changed" : "", logins]) {
           const td = document.createElement("td"); td.textContent = value; row.appendChild(td);
+        }
+        row.lastChild.setAttribute("data-testid", "account-logins");
+        if (a.failed_logins) {
+          const unlock = document.createElement("button");
+          unlock.type = "button"; unlock.textContent = "Unlock"; unlock.setAttribute("data-testid", "account-unlock");
+          unlock.addEventListener("click", async () => {
+            try {
+              await api("POST", `/api/accounts/${encodeURIComponent(a.username)}/unlock`);
+              text($("account-status"), `Unlocked ${a.username}.`);
+              await loadAccounts();
+            } catch (error) { text($("account-status"), error.message); }
+          });
+          row.lastChild.appendChild(document.createTextNode(" "));
+          row.lastChild.appendChild(unlock);
         }
         body.appendChild(row);
       }
@@ -733,4 +772,5 @@
   if (page === "therapist") therapistView();
   else if (page === "patient") patientView();
   else if (page === "settings") settingsView();
+  else if (page === "password") passwordView();
 })();
