@@ -7,7 +7,10 @@ import re
 import stat
 import subprocess
 import sys
+import time
+from pathlib import Path
 
+import httpx
 import pytest
 from typer.testing import CliRunner
 
@@ -108,3 +111,84 @@ def test_console_refuses_a_non_loopback_host_without_a_configuration(tmp_path):
                                        "192.168.1.20", "--config", str(config)])  # fmt: skip
     assert refused.exit_code == 2
     assert "allow_remote needs [tls] certfile and keyfile" in refused.output
+
+
+def test_the_idle_time_is_configured_and_bounded(tmp_path):
+    assert (ConsoleConfig().idle_timeout_s, ConsoleConfig().session_lifetime_s) == (1800.0, 28800.0)
+    path = tmp_path / "console.toml"
+    path.write_text("idle_timeout_s = 600\n")
+    assert load_config(path).idle_timeout_s == 600.0
+    path.write_text("idle_timeout_s = 10\n")
+    with pytest.raises(ConsoleConfigError, match=r"idle_timeout_s: .*greater than or equal to 60"):
+        load_config(path)
+
+
+def _mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+def test_the_database_and_its_folders_are_for_their_owner_only(tmp_path):
+    # A database made before the rule (the umask of most users: 022), with a run's folder.
+    db_path = tmp_path / "clinic.db"
+    old_umask = os.umask(0o022)
+    try:
+        with open_database(db_path) as db:
+            data_dir = db.data_dir
+            run = data_dir / db.new_folder("session_000001")
+            (run / "summary.json").write_text("{}")
+    finally:
+        os.umask(old_umask)
+    assert (_mode(db_path), _mode(data_dir), _mode(run / "summary.json")) == (0o644, 0o755, 0o644)
+    port = _free_port()
+    log = tmp_path / "console.log"
+    with log.open("wb") as out:
+        served = subprocess.Popen(
+            [sys.executable, "-m", "rehabpm.cli", "console", "--db", str(db_path), "--port",
+             str(port)], stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert served.poll() is None, log.read_text()
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/login", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        wal = db_path.with_name(db_path.name + "-wal")
+        assert wal.is_file()  # the console holds the database open
+        found = {path.name: _mode(path) for path in (db_path, wal, data_dir, run,
+                                                      run / "summary.json")}  # fmt: skip
+        assert found == {"clinic.db": 0o600, "clinic.db-wal": 0o600, "clinic_data": 0o700,
+                         "session_000001": 0o700, "summary.json": 0o600}  # fmt: skip
+        # What the console makes from now on (runs, reports) and its runners: the same.
+        umask = re.search(r"^Umask:\s+(\d+)$", Path(f"/proc/{served.pid}/status").read_text(),
+                          re.MULTILINE)  # fmt: skip
+        assert umask is not None and int(umask.group(1), 8) == 0o077
+    finally:
+        served.terminate()
+        served.wait(timeout=30)
+
+
+def test_console_init_makes_a_new_database_for_its_owner_only(tmp_path):
+    db_path = tmp_path / "new.db"
+    done = subprocess.run(
+        [sys.executable, "-m", "rehabpm.cli", "console", "--init", "--db", str(db_path)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert _mode(db_path) == 0o600
+    assert _mode(tmp_path / "new_data") == 0o700
+    with open_database(db_path, create=False) as db:  # SQLite gives the WAL the file's mode
+        db.engine.connect().close()
+        assert _mode(db_path.with_name("new.db-wal")) == 0o600
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
