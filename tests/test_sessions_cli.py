@@ -95,3 +95,31 @@ def test_a_session_is_run_listed_and_reported_with_the_database_from_the_environ
         row = get_session(database, 1)
         assert (row.status, row.operator, row.settings["duration_cap_s"]) == (
             "completed", "ana.t", 1.5)  # fmt: skip
+
+
+def test_a_session_that_does_not_fit_is_refused_with_the_reason_and_fitted_when_asked(db):
+    # Issue 25: a post-surgery knee (0-60 deg) and the short program (60-80 deg).
+    assert run("patient", "add", "P-0504", "--consent", "--base", "post_surgery_knee",
+               "--db", db).exit_code == 0  # fmt: skip
+    refused = run("session", "run", "--patient", "P-0504", "--program", "knee_passive_short",
+                  "--db", db)  # fmt: skip
+    assert one_error(refused) == (
+        "error: session 1 refused: exercise 0 (knee_flexion_extension) refused: the program "
+        "asks 60-80 deg of knee flexion; this patient's range is 0-60 deg (patient file), "
+        "usable 6-54 deg (calibrate, or choose another program)"
+    )
+    assert "0. knee_flexion_extension (passive): refused before motion" in refused.stdout
+    offer = "it can be fitted with --fit-to-patient: its knee angles scaled linearly from 60-80"
+    assert offer in refused.stdout
+    fitted = run("session", "run", "--patient", "P-0504", "--program", "knee_passive_short",
+                 "--fit-to-patient", "--db", db)  # fmt: skip
+    assert fitted.exit_code == 0, fitted.output
+    assert "fitted to the patient's range: its knee angles scaled linearly" in fitted.stdout
+    assert "session 2: completed" in fitted.stdout
+    with open_database(db, create=False) as database:
+        first, second = get_session(database, 1), get_session(database, 2)
+        assert (first.status, second.status) == ("refused", "completed")
+        assert second.settings["fit"]["applied"] is True
+        [exercise] = second.exercises
+        lo, hi = exercise.parameters["knee_min_deg"], exercise.parameters["knee_max_deg"]
+        assert 6.0 <= lo < hi <= 54.0  # inside the usable range
