@@ -78,6 +78,7 @@ PROCESS_MODULES = frozenset({
     "test_canopen_raw_frames",
     "test_cli",
     "test_console_config",
+    "test_console_fuzz",
     "test_console_security",
     "test_faults_dask",
     "test_hardware_backend",

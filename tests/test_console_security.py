@@ -19,7 +19,6 @@ import time
 from datetime import timedelta
 
 import httpx
-import jsonschema
 import pytest
 import sqlalchemy as sa
 import uvicorn
@@ -640,8 +639,12 @@ def test_the_422_answer_is_what_the_openapi_schema_says(console):
     http = log_in(server.url, user, password)
     answer = http.post("/api/patients", json={"code": "Jane Doe", "consent": True})
     assert answer.status_code == 422
-    resolver = {"components": schema["components"], **invalid}
-    jsonschema.validate(answer.json(), resolver)
+    body = answer.json()
+    assert set(body) == set(invalid["properties"]) == set(invalid["required"])
+    assert isinstance(body["detail"], str) and invalid["properties"]["errors"]["type"] == "array"
+    item = schema["components"]["schemas"]["FieldErrorOut"]
+    assert [set(e) for e in body["errors"]] == [set(item["required"])]
+    assert all(isinstance(v, str) for e in body["errors"] for v in e.values())
 
 
 # --------------------------------------------------------------------------- #

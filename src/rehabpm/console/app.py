@@ -203,6 +203,20 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     429: {"model": ErrorOut, "description": "Too many failed logins: wait (Retry-After)"},
 }
 """The refusals every route may answer, in its OpenAPI description (one error shape)."""
+REDIRECT: dict[int | str, dict[str, Any]] = {
+    303: {"description": "A page elsewhere: /login without a login, /password before the "
+          "one-time password is changed, / once logged in"},
+}  # fmt: skip
+LOGIN_REFUSED: dict[int | str, dict[str, Any]] = {
+    401: {"description": "The login page again: wrong user name or password",
+          "content": {"text/html": {"schema": {"type": "string"}}}},
+    429: {"description": "The login page again: too many failed logins, wait (Retry-After)",
+          "content": {"text/html": {"schema": {"type": "string"}}}},
+}  # fmt: skip
+FORBIDDEN_PAGE: dict[int | str, dict[str, Any]] = {
+    403: {"description": "A page saying only an engineer may", "content": {
+        "text/html": {"schema": {"type": "string"}}}},
+}  # fmt: skip
 
 
 SETTING_KEYS = {
@@ -514,7 +528,7 @@ def create_app(
         LoginEnd.ACCOUNT_CLOSED: "Your login ended: the account was closed.",
     }
 
-    @app.get("/login", response_class=HTMLResponse)
+    @app.get("/login", response_class=HTMLResponse, responses=REDIRECT)
     def login_page(request: Request) -> Response:
         sid = request.session.get("sid")
         if registry.get(sid) is not None:
@@ -523,7 +537,7 @@ def create_app(
         request.session.pop("sid", None)  # said once
         return page(request, "login.html", error=None, notice=notice)
 
-    @app.post("/login", response_class=HTMLResponse)
+    @app.post("/login", response_class=HTMLResponse, responses={**REDIRECT, **LOGIN_REFUSED})
     def login_submit(
         request: Request,
         username: Annotated[str, Form(max_length=64)] = "",
@@ -559,7 +573,7 @@ def create_app(
         return RedirectResponse("/password" if login.must_change_password else "/",
                                 status_code=303)  # fmt: skip
 
-    @app.post("/logout")
+    @app.post("/logout", responses=REDIRECT)
     def logout(request: Request) -> Response:
         login = _login(request)
         registry.close(login.sid)
@@ -567,7 +581,7 @@ def create_app(
         note(request, "logout", login.username)
         return RedirectResponse("/login", status_code=303)
 
-    @app.get("/password", response_class=HTMLResponse)
+    @app.get("/password", response_class=HTMLResponse, responses=REDIRECT)
     def password_page(request: Request) -> Response:
         login = _login(request)
         from rehabpm.sessions.accounts import MIN_PASSWORD_LENGTH
@@ -578,7 +592,7 @@ def create_app(
 
     # -- pages -------------------------------------------------------------------------
 
-    @app.get("/", response_class=HTMLResponse)
+    @app.get("/", response_class=HTMLResponse, responses=REDIRECT)
     def therapist_view(request: Request) -> Response:
         login = _login(request)
         # The history is in the page itself (shown before any script runs); the script
@@ -587,12 +601,12 @@ def create_app(
             "user": login.username, "role": login.role,
         })  # fmt: skip
 
-    @app.get("/patient-view", response_class=HTMLResponse)
+    @app.get("/patient-view", response_class=HTMLResponse, responses=REDIRECT)
     def patient_view(request: Request) -> Response:
         login = _login(request)
         return page(request, "patient.html", data={"user": login.username, "role": login.role})
 
-    @app.get("/settings", response_class=HTMLResponse)
+    @app.get("/settings", response_class=HTMLResponse, responses={**REDIRECT, **FORBIDDEN_PAGE})
     def settings_page(request: Request) -> Response:
         login = _login(request)
         if login.role != ENGINEER:
@@ -717,7 +731,7 @@ def create_app(
         except ValueError:
             raise HTTPException(status_code=400, detail="body: not JSON") from None
         if not isinstance(raw, dict):
-            raise HTTPException(status_code=422, detail="body: expected a program (an object)")
+            raise HTTPException(status_code=400, detail="body: expected a program (an object)")
         spec = programs.ProgramSpec.from_mapping(raw)  # SessionsError: 400, naming the place
         program = await run_in_threadpool(programs.add_program, db, spec, by=login.username)
         return _program_json(programs.get_program(db, program.name))
@@ -930,6 +944,14 @@ def create_app(
             found = schema.setdefault("components", {}).setdefault("schemas", {})
             found.update(program.pop("$defs", {}))
             found["ProgramSpec"] = program
+            # A page's refusals are JSON like every other (FastAPI gives them the page's
+            # media type): say so.
+            for operation in (o for item in schema["paths"].values() for o in item.values()):
+                for answer in operation.get("responses", {}).values():
+                    content = answer.get("content", {})
+                    html = content.get("text/html", {}).get("schema", {})
+                    if "$ref" in html and "application/json" not in content:
+                        content["application/json"] = content.pop("text/html")
             app.openapi_schema = schema
         return app.openapi_schema
 
