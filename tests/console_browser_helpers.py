@@ -27,6 +27,23 @@ import httpx
 import pytest
 from PIL import Image  # matplotlib's dependency: the documentation's pictures
 
+LONG_PROGRAM = {
+    "name": "knee_passive_twenty",
+    "description": "Twenty passive knee flexion-extensions, 60-80 deg, about 100 s",
+    "robot": "upv_lab_config1",
+    "exercises": [{
+        "exercise": "knee_flexion_extension", "mode": "passive",
+        "parameters": {"knee_min_deg": 60.0, "knee_max_deg": 80.0, "speed_deg_s": 10.0,
+                       "repetitions": 20, "warmup_repetitions": 0, "pause_s": 0.5,
+                       "settle_s": 1.0},
+        "progression": {"knee_max_deg": {"step": 5.0, "max": 90.0}},
+    }],
+}  # fmt: skip
+"""A program a test adds (as a therapist would, ``POST /api/programs``) for every run it
+looks at while the run goes: far longer than a test looks at it, so the run is still
+going whenever the test looks, however slow the machine; the test ends each one itself
+(stop, end, a kill). The bundled ``knee_passive_short`` is over in about 8 s."""
+
 CHROMIUM = Path("/usr/bin/chromium")
 VIEWPORT = {"width": 1280, "height": 800}
 SCREENSHOTS_ENV = "REHABPM_SCREENSHOTS"

@@ -5,12 +5,24 @@ as a user starts it (``rehabpm console --init`` prints the engineer's one-time
 password, ``rehabpm console --db DB --port P`` serves). The tests run in file
 order, like a day at the clinic: a wrong password is refused; the engineer logs
 in, adds a patient (with consent) and a therapist, whose settings change is
-refused; the therapist runs the short passive knee program on the twin and
+refused; the therapist adds a long program of her own, runs it on the twin and
 stops it with the large button (a category 1 stop within 50 ms of the click),
 then with the Escape key; after a reload both sessions are in the history with
-their reports; a longer program of the therapist's runs to its end while its 3D
-view and plots are watched (>= 20 Hz, pixels that change), the console answers
-another tab and the patient's view follows; it is "completed" in the history.
+their reports; the long program runs again while its 3D view and plots are watched
+(>= 20 Hz, pixels that change), the console answers another tab and the patient's
+view follows, and the therapist ends it with "End session"; the short bundled
+program then runs to its end and is "completed" in the history.
+
+No test catches a run's state in time: every run a test looks at while it goes is of
+the long program (some 100 s, far longer than any test looks), which the test ends
+itself (STOP, Escape, "End session"); the one run left to finish is waited for only
+once it has finished (a state that stays).
+
+Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console's
+promises: the stop's latency from the click to the loop's category 1 event (<= 50 ms;
+measured here 2-6 ms idle, 2-8 ms with every core busy at nice 19), the live view's
+and the plots' frame rates (>= 20 Hz; measured 29-31 Hz and 25-50 Hz), and the history
+shown in another tab during a run (< 1 s; measured 150-400 ms).
 
 The measured numbers are printed (``pytest -s``). ``REHABPM_SCREENSHOTS=docs/console``
 also writes the pictures of docs/console.md.
@@ -29,6 +41,7 @@ from PIL import Image
 from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright
 
 from console_browser_helpers import (
+    LONG_PROGRAM,
     VIEWPORT,
     ConsoleServer,
     chromium_executable,
@@ -37,27 +50,16 @@ from console_browser_helpers import (
     screenshot,
 )
 
-PROGRAM = "knee_passive_short"
-LONGER = {
-    "name": "knee_passive_three",
-    "description": "Three passive knee flexion-extensions, 60-80 deg, about 17 s",
-    "robot": "upv_lab_config1",
-    "exercises": [{
-        "exercise": "knee_flexion_extension", "mode": "passive",
-        "parameters": {"knee_min_deg": 60.0, "knee_max_deg": 80.0, "speed_deg_s": 10.0,
-                       "repetitions": 3, "warmup_repetitions": 0, "pause_s": 0.5,
-                       "settle_s": 1.0},
-        "progression": {"knee_max_deg": {"step": 5.0, "max": 90.0}},
-    }],
-}  # fmt: skip
-"""A program the therapist adds: long enough to watch, measure and picture while it runs
-(the short one is over in about 8 s, less than a loaded machine takes for all that)."""
+PROGRAM = "knee_passive_short"  # bundled: one flexion-extension, about 8 s
+LONG = LONG_PROGRAM  # some 100 s: every run a test watches while it goes
 PATIENT = "P-0101"
 THERAPIST = "therapist.ana"
 THERAPIST_PASSWORD = "knee-and-ankle-2024"
 FRAME_RATE_MIN_HZ = 20.0
 STOP_LATENCY_MAX_MS = 50.0
-START_TIMEOUT_MS = 30_000
+START_TIMEOUT_MS = 60_000
+"""Bounds a hang only: from the start's click to "running" (the runner's process starts,
+builds the twin and the loop) took 3-6 s here, 4-9 s with every core busy at nice 19."""
 PLOTS = ("knee-plot", "force-plot", "error-plot")
 
 expect.set_options(timeout=10_000)
@@ -143,15 +145,25 @@ def pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
-def start_run(page: Page, program: str = PROGRAM) -> None:
-    """Select the patient and ``program`` and press start; wait until the run goes."""
+def start_run(page: Page, program: str = LONG["name"], *, until_running: bool = True) -> None:
+    """Select the patient and ``program`` and press start; wait until the page follows the
+    new run (its runner's pid), and, with ``until_running``, until the run goes (only for
+    a run that cannot be over before: the long program)."""
     page.get_by_test_id("patient-select").select_option(PATIENT)
     page.get_by_test_id("program-select").select_option(program)
+    before = (counters(page).get("live") or {}).get("run") or {}
     started = time.perf_counter()
     page.get_by_test_id("session-start").click()
-    # The runner's process starts, builds the twin and the loop, then waits for the console.
-    expect(page.get_by_test_id("run-state")).to_have_text("running", timeout=START_TIMEOUT_MS)
-    print(f"\nconsole: start to running {time.perf_counter() - started:.1f} s")
+    page.wait_for_function(
+        "(pid) => { const run = window.rehabpm.live && window.rehabpm.live.run;"
+        " return run && run.runner_pid && run.runner_pid !== pid; }",
+        arg=before.get("runner_pid"), timeout=START_TIMEOUT_MS,
+    )  # fmt: skip
+    if until_running:
+        # The runner's process starts, builds the twin and the loop, then waits for the
+        # console.
+        expect(page.get_by_test_id("run-state")).to_have_text("running", timeout=START_TIMEOUT_MS)
+        print(f"\nconsole: start to running {time.perf_counter() - started:.1f} s")
 
 
 def test_a_wrong_password_is_refused(browser: Browser, console: ConsoleServer) -> None:
@@ -311,6 +323,27 @@ def wait_for_run_time(page: Page, time_s: float) -> None:
     )
 
 
+def test_a_therapist_adds_a_program(therapist: dict) -> None:
+    tab = therapist["page"]
+    answer = tab.evaluate(
+        """async (program) => {
+            const csrf = document.querySelector('meta[name="csrf-token"]').content;
+            const response = await fetch("/api/programs", {
+                method: "POST", body: JSON.stringify(program),
+                headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf},
+            });
+            return [response.status, await response.json()];
+        }""",
+        LONG,
+    )
+    assert answer[0] == 201, answer
+    assert answer[1]["exercises"][0]["parameters"]["repetitions"] == 20
+    tab.reload()
+    chooser = tab.get_by_test_id("program-select")
+    expect(chooser.locator(f'option[value="{LONG["name"]}"]')).to_have_count(1)
+    expect(chooser.locator(f'option[value="{PROGRAM}"]')).to_have_count(1)
+
+
 def test_the_stop_button_stops_a_run_within_50_ms(therapist: dict) -> None:
     tab = therapist["page"]
     start_run(tab)
@@ -359,31 +392,10 @@ def test_the_stopped_sessions_are_in_the_history_after_a_reload(therapist: dict)
     assert tab.url.endswith(f"/sessions/{first}/report")
     body = tab.locator("body")
     expect(body).to_contain_text(PATIENT)
-    expect(body).to_contain_text(PROGRAM)
+    expect(body).to_contain_text(LONG["name"])
     expect(body).to_contain_text("OPERATOR_STOP")
     tab.go_back()
     expect(tab.get_by_test_id("history-row")).to_have_count(len(therapist["sessions"]))
-
-
-def test_a_therapist_adds_a_program(therapist: dict) -> None:
-    tab = therapist["page"]
-    answer = tab.evaluate(
-        """async (program) => {
-            const csrf = document.querySelector('meta[name="csrf-token"]').content;
-            const response = await fetch("/api/programs", {
-                method: "POST", body: JSON.stringify(program),
-                headers: {"Content-Type": "application/json", "X-CSRF-Token": csrf},
-            });
-            return [response.status, await response.json()];
-        }""",
-        LONGER,
-    )
-    assert answer[0] == 201, answer
-    assert answer[1]["exercises"][0]["parameters"]["repetitions"] == 3
-    tab.reload()
-    chooser = tab.get_by_test_id("program-select")
-    expect(chooser.locator(f'option[value="{LONGER["name"]}"]')).to_have_count(1)
-    expect(chooser.locator(f'option[value="{PROGRAM}"]')).to_have_count(1)
 
 
 def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
@@ -391,7 +403,7 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     patient_tab = therapist["context"].new_page()  # the patient's screen, beside the therapist's
     patient_tab.goto("/patient-view")
     therapist["patient_page"] = patient_tab
-    start_run(tab, LONGER["name"])
+    start_run(tab)
     wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
     view = tab.get_by_test_id("robot-view")
     before, plots_before = view.screenshot(), plot_pixels(tab)
@@ -411,7 +423,7 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     print(f"\nconsole: 3D view {rate_3d_hz:.1f} Hz, plots {rate_plot_hz:.1f} Hz; the knee moved "
           f"{knee_moved:.1f} deg between two pictures, their pixels changed "
           + ", ".join(f"{k} {100 * v:.2f}%" for k, v in changed.items()))  # fmt: skip
-    expect(tab.get_by_test_id("run-state")).to_have_text("running")
+    expect(tab.get_by_test_id("run-state")).to_have_text("running")  # the long program
     assert rate_3d_hz >= FRAME_RATE_MIN_HZ
     assert rate_plot_hz >= FRAME_RATE_MIN_HZ
     assert knee_moved > 0.5  # 10 deg/s for more than a second
@@ -454,16 +466,34 @@ def test_the_console_answers_while_the_run_goes(therapist: dict) -> None:
     screenshot(patient_tab, "patient-view")
 
 
-def test_a_run_that_goes_to_its_end_is_completed_in_the_history(therapist: dict) -> None:
+def test_the_therapist_ends_the_run_with_the_end_button(therapist: dict) -> None:
     tab = therapist["page"]
     therapist.pop("patient_page").close()
+    expect(tab.get_by_test_id("run-state")).to_have_text("running")  # the long program
+    tab.get_by_test_id("session-stop").click()
     session_id = finished_session(tab)
+    therapist["sessions"]["ended"] = session_id
+    # A graceful end: the reference brakes to rest, no safety event.
+    assert tab.locator('[data-testid="safety-event"][data-category="1"]').count() == 0
+    assert counters(tab)["live"]["run"]["result"]["status"] == "stopped"
+    tab.reload()
+    row = tab.locator(f'[data-testid="history-row"][data-session-id="{session_id}"]')
+    expect(row).to_contain_text("stopped")
+
+
+def test_a_run_that_goes_to_its_end_is_completed_in_the_history(therapist: dict) -> None:
+    tab = therapist["page"]
+    # The short bundled program, left to run: only its end is waited for (it stays).
+    start_run(tab, PROGRAM, until_running=False)
+    session_id = finished_session(tab, timeout_s=START_TIMEOUT_MS / 1000 + 60.0)
     therapist["sessions"]["completed"] = session_id
+    assert counters(tab)["live"]["run"]["result"]["status"] == "completed"
     assert tab.locator('[data-testid="safety-event"][data-category="1"]').count() == 0
     tab.reload()
     row = tab.locator(f'[data-testid="history-row"][data-session-id="{session_id}"]')
     expect(row).to_contain_text("completed")
-    expect(tab.get_by_test_id("history-row")).to_have_count(3)
+    expect(row).to_contain_text(PROGRAM)
+    expect(tab.get_by_test_id("history-row")).to_have_count(4)
     tab.get_by_test_id("patient-select").select_option(PATIENT)  # its progress plot
-    expect(tab.get_by_test_id("history-row")).to_have_count(3)  # the progress plot drawn
+    expect(tab.get_by_test_id("history-row")).to_have_count(4)  # the progress plot drawn
     screenshot(tab.get_by_test_id("history").locator("xpath=ancestor::section[1]"), "history")

@@ -4,6 +4,20 @@ Real runs on the twin, on the real-time executor, in the console's runner proces
 (``python -m rehabpm.console.runner``), with a real SQLite database in a temporary
 folder; the console is a ``rehabpm console`` process, talked to over HTTP and the
 WebSocket as a browser would.
+
+A run a test must catch while it goes (to pause it, stop it, kill its runner or its
+console) is of a long program the test adds (``LONG_PROGRAM``, some 100 s), ended by
+the test: nothing waits for a moment of a short run. The first test's short program is
+watched from its start to its end, and what it asserts of the run's middle (>= 20 polls
+and a live feed over > 5 s while "running") has the run's 8 s of wall clock for it.
+
+Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console's
+promises, with what was measured here while other engineers loaded the machine (load
+average 5-8 on its 2 cores): the API's median latency during a run (< 0.5 s; 12.8 ms),
+the live feed's rate (>= 25 messages/s; 40.1), the console's largest heartbeat gap
+(< 0.4 s; 0.105 s), the stop's latency to the loop (< 50 ms; 14.5 ms, and 68 ms once
+while a browser test ran beside it) and OPERATOR_LOST 0.3-0.75 s after the console is
+killed (0.409 s).
 """
 
 from __future__ import annotations
@@ -24,6 +38,7 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
+from console_browser_helpers import LONG_PROGRAM
 from rehabpm.console.app import COOKIE
 from rehabpm.recording.reader import read_arrays
 from rehabpm.sessions.audit import audit_entries
@@ -33,6 +48,7 @@ from rehabpm.sessions.runner import get_session
 from test_console_security import free_port, log_in
 
 PROGRAM = "knee_passive_short"  # one passive flexion-extension, 60-80 deg, about 8 s
+LONG = LONG_PROGRAM["name"]  # some 100 s: every run a test must catch while it goes
 
 
 class ConsoleProcess:
@@ -86,6 +102,8 @@ def console(tmp_path_factory):
     try:
         http = log_in(served.url, "engineer", password)
         assert http.post("/api/patients", json={"code": "P-0001", "consent": True}).is_success
+        added = http.post("/api/programs", json=LONG_PROGRAM)
+        assert added.status_code == 201, added.text
         with open_database(served.db_path, create=False) as db:
             yield served, db, http
         http.close()
@@ -173,11 +191,14 @@ def test_a_session_runs_through_the_api_is_recorded_and_the_console_keeps_answer
     assert run["state"] == "finished", run
     assert run["result"]["status"] == "completed"
     assert "running" in states
-    running = [latency for latency, state in zip(latencies[::4], states, strict=False)
-               if state == "running"]  # fmt: skip
+    # The requests of each round of polls whose /api/run said "running" (all four paths:
+    # the sample is of requests answered while the loop ran, however many rounds that is).
+    running = [latency for k, latency in enumerate(latencies)
+               if k // 4 < len(states) and states[k // 4] == "running"]  # fmt: skip
     median = float(np.median(latencies))
     print(f"API latency during the run: median {1000 * median:.1f} ms, "
-          f"max {1000 * max(latencies):.0f} ms over {len(latencies)} requests")  # fmt: skip
+          f"max {1000 * max(latencies):.0f} ms over {len(latencies)} requests, "
+          f"{len(running)} while running")  # fmt: skip
     assert len(running) >= 20
     assert median < 0.5 and float(np.median(running)) < 0.5
     # The live feed: >= 25 messages a second while the loop ran, each with the scene.
@@ -222,7 +243,7 @@ def test_a_session_runs_through_the_api_is_recorded_and_the_console_keeps_answer
 def test_pause_resume_and_the_stop_button(console):
     _, db, http = console
     assert http.post("/api/run/pause").status_code == 409  # no run
-    started = http.post("/api/sessions", json={"patient": "P-0001", "program": PROGRAM})
+    started = http.post("/api/sessions", json={"patient": "P-0001", "program": LONG})
     assert started.status_code == 202, started.text
     wait_for(http, lambda r: r["state"] == "running" and r["rows"] >= 75)  # 1.5 s in
     paused = http.post("/api/run/pause")
@@ -257,7 +278,7 @@ def test_pause_resume_and_the_stop_button(console):
 
 def test_a_killed_runner_leaves_no_shared_memory_and_its_session_aborted(console):
     _, db, http = console
-    started = http.post("/api/sessions", json={"patient": "P-0001", "program": PROGRAM})
+    started = http.post("/api/sessions", json={"patient": "P-0001", "program": LONG})
     assert started.status_code == 202, started.text
     run = wait_for(http, lambda r: r["state"] == "running" and r["rows"] >= 50)  # 1 s in
     # The segments the runner maps: its operator channel's commands, live rows, events, status.
@@ -309,7 +330,9 @@ def test_killing_the_console_mid_run_stops_the_robot_and_keeps_the_recording(tmp
     try:
         http = log_in(served.url, "engineer", password)
         assert http.post("/api/patients", json={"code": "P-0002", "consent": True}).is_success
-        started = http.post("/api/sessions", json={"patient": "P-0002", "program": PROGRAM})
+        added = http.post("/api/programs", json=LONG_PROGRAM)
+        assert added.status_code == 201, added.text
+        started = http.post("/api/sessions", json={"patient": "P-0002", "program": LONG})
         assert started.status_code == 202, started.text
         run = wait_for(http, lambda r: r["state"] == "running" and r["rows"] >= 100)  # 2 s in
         runner = run["runner_pid"]
