@@ -80,6 +80,7 @@ PROCESS_MODULES = frozenset({
     "test_console_config",
     "test_console_fuzz",
     "test_console_security",
+    "test_console_security_browser",
     "test_faults_dask",
     "test_hardware_backend",
     "test_install",

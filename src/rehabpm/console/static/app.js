@@ -15,6 +15,15 @@
 
   // -- the API ---------------------------------------------------------------------------
 
+  // The login ended (logged out, idle, password changed): to the login page, once (it
+  // says why once; a second navigation would land on it without the reason).
+  let leaving = false;
+  function toLogin() {
+    if (leaving) return;
+    leaving = true;
+    window.location.assign("/login");
+  }
+
   async function api(method, path, body) {
     const options = { method, headers: { "X-CSRF-Token": csrf }, credentials: "same-origin" };
     if (body !== undefined) {
@@ -24,7 +33,7 @@
     const response = await fetch(path, options);
     let payload = null;
     try { payload = await response.json(); } catch (e) { payload = null; }
-    if (response.status === 401) { window.location.assign("/login"); }
+    if (response.status === 401) toLogin();
     if (!response.ok) {
       const error = new Error((payload && payload.detail) || response.statusText);
       error.status = response.status;
@@ -83,7 +92,7 @@
       };
       socket.onclose = (event) => {
         // 4401: the login ended (logged out, idle, password changed): the login page says why.
-        if (event.code === 4401) { window.location.assign("/login"); return; }
+        if (event.code === 4401 || leaving) { toLogin(); return; }
         setTimeout(open, 1000);
       };
     }
