@@ -55,12 +55,14 @@ LONG = LONG_PROGRAM  # some 100 s: every run a test watches while it goes
 PATIENT = "P-0101"
 THERAPIST = "therapist.ana"
 THERAPIST_PASSWORD = "knee-and-ankle-2024"
+ENGINEER_PASSWORD = "torque-ramp-7319"
 FRAME_RATE_MIN_HZ = 20.0
 STOP_LATENCY_MAX_MS = 50.0
 START_TIMEOUT_MS = 60_000
 """Bounds a hang only: from the start's click to "running" (the runner's process starts,
 builds the twin and the loop) took 3-6 s here, 4-9 s with every core busy at nice 19."""
 PLOTS = ("knee-plot", "force-plot", "error-plot")
+SHOT_TIMEOUT_MS = 60_000
 
 expect.set_options(timeout=10_000)
 
@@ -184,6 +186,13 @@ def test_the_engineer_logs_in_with_the_one_time_password(
     page.get_by_test_id("login-user").fill(console.user)
     screenshot(page, "login")
     log_in(page, console.user, console.password)
+    # A one-time password is changed before anything else: the console asks for it.
+    expect(page.get_by_test_id("password-required")).to_be_visible()
+    page.get_by_test_id("password-current").fill(console.password)
+    page.get_by_test_id("password-new").fill(ENGINEER_PASSWORD)
+    page.get_by_test_id("password-save").click()
+    expect(page.get_by_test_id("password-status")).to_have_text("Changed.")
+    page.get_by_test_id("password-continue").click()
     expect(page.get_by_test_id("user")).to_contain_text(f"{console.user} (engineer)")
     expect(page.get_by_test_id("logout")).to_be_visible()
     assert not page.url.split("?")[0].endswith("/login")
@@ -406,10 +415,11 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     start_run(tab)
     wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
     view = tab.get_by_test_id("robot-view")
-    before, plots_before = view.screenshot(), plot_pixels(tab)
+    # An element's picture waits for the page's fonts and a frame: bounded for a hang only.
+    before, plots_before = view.screenshot(timeout=SHOT_TIMEOUT_MS), plot_pixels(tab)
     knee = [counters(tab)["live"]["knee_deg"]]
     rate_3d_hz, rate_plot_hz = frame_rates(tab)  # and 1 s of motion between the pictures
-    after, plots_after = view.screenshot(), plot_pixels(tab)
+    after, plots_after = view.screenshot(timeout=SHOT_TIMEOUT_MS), plot_pixels(tab)
     knee.append(counters(tab)["live"]["knee_deg"])
     # The knee's spread over the second, not the difference of its ends: the two ends
     # may straddle the turn at 80 deg and read nearly the same angle.
