@@ -148,13 +148,16 @@ def test_the_exercise_report_shows_the_readable_rows_and_metrics_json_keeps_full
     assert "{" not in settings and "&quot;" not in settings  # no JSON there either
 
 
-def test_rehabpm_exercise_run_prints_the_same_rows(tmp_path):
+def test_rehabpm_exercise_run_prints_the_same_rows(tmp_path, monkeypatch):
+    from rehabpm.cli.format import stdout
+
+    monkeypatch.setattr(stdout, "width", 200)  # one line per row, whatever the terminal
     result = CliRunner().invoke(app, [
         "exercise", "run", "knee_flexion_extension", "--patient", "healthy_adult",
         "--robot", "upv_lab_config1", "--duration", "2", "--out", str(tmp_path / "run"),
         "--set", json.dumps({"knee_min_deg": 60.0, "knee_max_deg": 70.0, "repetitions": 1,
                              "warmup_repetitions": 0, "settle_s": 1.0}),
-    ], env={"COLUMNS": "200"})  # fmt: skip
+    ])  # fmt: skip
     assert result.exit_code == 0, result.output
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     lines = result.stdout.splitlines()
