@@ -1,4 +1,9 @@
-"""The benchmark scripts run and their answer checks pass (timings are not judged here)."""
+"""The benchmark scripts run and their answer checks pass (timings are not judged here).
+
+They run with the wall-clock modules (``WALL_CLOCK_MODULES``) because their real-time
+runs must not drop a row: the recorder's ring holds the whole quick run, the ROS 2
+bridge's 1024 rows (1 s at 1 kHz, drained every 20 ms), so a drop would take a stall of
+its reader that long."""
 
 from __future__ import annotations
 
@@ -102,9 +107,11 @@ def test_ros2_benchmark_quick_run_shows_the_flood_absorbed(tmp_path: Path) -> No
         assert runs[case]["bridge"]["rows_dropped"] == 0
         assert runs[case]["peer"]["joint_states_received"] > 0
     flood = runs["bridge + flood"]
-    # Thousands of commands a second went out; the bridge took in at most one per
-    # command poll (20 Hz): the rest never reached Python, let alone the loop.
-    assert flood["peer"]["commands_sent_per_s"] > 1000
+    # A flood far above what the bridge takes in went out (how much a Python loop sends
+    # is the machine's speed: 35 000 a second here, with other work beside it; the test
+    # asks ten times the poll rate), and the bridge took in at most one per command poll
+    # (20 Hz): the rest never reached Python, let alone the loop.
+    assert flood["peer"]["commands_sent_per_s"] >= 10 * 20
     assert flood["bridge"]["commands"]["received"] <= 20 * 1.5 + 5
     assert flood["bridge"]["commands"]["accepted"] >= 1
     assert report["summary"]["flood_vs_bridge"]["compute_p99_ratio"] > 0
