@@ -6,6 +6,11 @@ The drives run in one process (``hardware.canopen.drives_process``), the control
 controller's process is killed with SIGKILL; each drive must be in quick stop with its
 brake engaged and no torque within its consumer heartbeat time (0x1016) of the kill.
 Times are ``CLOCK_MONOTONIC``, the same in every process.
+
+Timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the drives' safety
+promise: each brake within the consumer time (0.1 s) + 20 ms of the kill; measured here
+0.088-0.096 s, idle or with every core busy at nice 19 (the last heartbeat leaves up to
+20 ms before the kill). Everything else waits for what it looks at.
 """
 
 from __future__ import annotations
@@ -143,9 +148,12 @@ def test_the_runner_drives_canopen_drives_on_a_named_bus(channel, tmp_path) -> N
     drives = drives_process(channel)
     try:
         assert _lines(drives, lambda ls: any(x.get("ready") for x in ls), 30.0), "no drives"
-        # At 100 Hz: the emulated drives answer a SYNC in a few ms from their process.
-        run = run_deployment(path, duration_s=1.0, realtime=True, real_hardware=True,
-                             activity={"priority": None, "period_s": 0.01})  # fmt: skip
+        # At 20 Hz: the emulated drives answer a SYNC in a few ms from their process, and
+        # a cycle waits one period for it (a SYNC unanswered is the watchdog open). At
+        # 100 Hz a loaded machine's first SYNC went unanswered within its 10 ms
+        # (DRIVE_POWER_LOST at 0.01 s, before any torque); 50 ms leave a cold start room.
+        run = run_deployment(path, duration_s=2.0, realtime=True, real_hardware=True,
+                             activity={"priority": None, "period_s": 0.05})  # fmt: skip
         lines = _lines(drives, lambda ls: False, 0.5)
     finally:
         if drives.poll() is None:
