@@ -104,9 +104,10 @@ def test_a_separate_process_receives_every_joint_state_the_bridge_published(sess
 def test_the_bridge_publishes_joint_states_at_the_configured_rate(session):
     """A timing property of the bridge's process (it publishes every 1/rate_hz while the
     loop runs): judged by the bridge's own count over its publishing span, in this
-    module alone (``WALL_CLOCK_MODULES``). Measured here, idle: 49.9-50.0 Hz of 50 (the
-    limit, 95 %, leaves 2.4 Hz); while every core ran a CPU-bound process at nice 19:
-    49.9 Hz."""
+    module alone (``WALL_CLOCK_MODULES``). Measured here: 50.01 Hz of 50; while every core
+    ran a CPU-bound process at nice 19, 49.98 and 50.10 Hz (the limit, 95 %, is 47.5 Hz).
+    The lead's failure of the old test (45.2 Hz received) came with the time-independent
+    tests running beside it at nice 19; it no longer shares the machine with them."""
     run, _, _, _ = session
     bridge = run.summary.attachments["ros2"]
     rate_hz = bridge["joint_states_rate_hz"]
