@@ -6,6 +6,13 @@ lab's configuration 1) with :class:`~rehabpm.console.link.OperatorChannel`'s att
 In the lockstep runs the console's actions come from ``RunHooks.before_period`` on the
 executor's clock (``time_base = "simulated"``); the second-process and the real-time
 runs use the wall clock (``time.monotonic()``) as the console does.
+
+Timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the link's promises: the
+console's stop reaches the safety layer within 50 ms (measured 0.6-0.7 ms in real time,
+idle or with every core busy at nice 19), and a killed console is OPERATOR_LOST 0.40-
+0.55 s after the kill (the 0.5 s heartbeat timeout, the last heartbeat up to 20 ms
+before; measured 485-493 ms). What a test looks at in a run (the console's rows, its
+states, the stop at t >= 3 s) is held by the run, not caught in time.
 """
 
 from __future__ import annotations
