@@ -19,10 +19,11 @@ itself (STOP, Escape, "End session"); the one run left to finish is waited for o
 once it has finished (a state that stays).
 
 Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console's
-promises: the stop's latency from the click to the loop's category 1 event (<= 50 ms;
-measured here 2-6 ms idle, 2-8 ms with every core busy at nice 19), the live view's
-and the plots' frame rates (>= 20 Hz; measured 29-31 Hz and 25-50 Hz), and the history
-shown in another tab during a run (< 1 s; measured 150-400 ms).
+promises, with what was measured here while other engineers loaded this 2-core machine
+(load average 5-11): the stop's latency from the click to the loop's category 1 event
+(<= 50 ms; 5-31 ms), the live view's and the plots' frame rates (>= 20 Hz; 40-45 Hz),
+and the history shown in another tab during a run (< 1 s; 350-420 ms, and 3.4 s once at
+load average 11, when the module failed there and on a 9 s element picture).
 
 The measured numbers are printed (``pytest -s``). ``REHABPM_SCREENSHOTS=docs/console``
 also writes the pictures of docs/console.md.
@@ -60,7 +61,7 @@ FRAME_RATE_MIN_HZ = 20.0
 STOP_LATENCY_MAX_MS = 50.0
 START_TIMEOUT_MS = 60_000
 """Bounds a hang only: from the start's click to "running" (the runner's process starts,
-builds the twin and the loop) took 3-6 s here, 4-9 s with every core busy at nice 19."""
+builds the twin and the loop) took 3.7-9.1 s here under other engineers' load."""
 PLOTS = ("knee-plot", "force-plot", "error-plot")
 SHOT_TIMEOUT_MS = 60_000
 
