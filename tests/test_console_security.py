@@ -32,7 +32,7 @@ from rehabpm.components.operator import OperatorLink
 from rehabpm.console.app import COOKIE, create_app
 from rehabpm.console.config import ConsoleConfig, TlsConfig
 from rehabpm.console.runs import RunManager
-from rehabpm.console.security import MAX_BODY_BYTES, MAX_JSON_DEPTH, json_depth
+from rehabpm.console.security import MAX_BODY_BYTES, MAX_JSON_DEPTH, AttemptGate, json_depth
 from rehabpm.paths import REPO, ROBOTS
 from rehabpm.sessions.accounts import (
     ACCOUNT_SCHEDULE,
@@ -768,6 +768,39 @@ def test_25_wrong_passwords_at_once_are_mostly_refused_unchecked(fresh):
     assert statuses == [401] * 5 + [429] * 20
     checked = [e for e in audit_entries(db, limit=100) if e.action == "login.refused"]
     assert len(checked) == 5  # only those were compared with the hash
+
+
+def test_parallel_guesses_get_no_more_password_checks_than_one_after_the_other(fresh):
+    server, _, db, _ = fresh
+    statuses: list[int] = []
+
+    def guess(k: int) -> None:
+        statuses.append(login_form(client(server.url), "thera", f"parallel-guess-{k}").status_code)
+
+    threads = [threading.Thread(target=guess, args=(k,)) for k in range(20)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=120)
+    # However they interleave: one check at a time per account (the others 429 at once),
+    # so the throttle has counted each failure before the next check begins.
+    assert sorted(set(statuses)) <= [401, 429] and len(statuses) == 20
+    checked = [e for e in audit_entries(db, limit=100) if e.action == "login.refused"]
+    assert len(checked) == statuses.count(401) <= ACCOUNT_SCHEDULE.free_failures + 1
+
+
+def test_the_attempt_gate_lets_one_check_per_name_and_address():
+    gate = AttemptGate()
+    with gate.claim("ana.t", "10.0.0.1") as first:
+        with (
+            gate.claim("ana.t", "10.0.0.2") as same_name,
+            gate.claim("bea.t", "10.0.0.1") as same_address,
+        ):
+            assert (first, same_name, same_address) == (True, False, False)
+        with gate.claim("bea.t", "10.0.0.2") as other:
+            assert other
+    with gate.claim("ana.t", "10.0.0.1") as again:
+        assert again  # released
 
 
 def test_failed_logins_from_one_address_are_throttled_across_accounts(fresh):

@@ -61,6 +61,7 @@ from rehabpm.console.security import (
     ENGINEER,
     THERAPIST,
     AccessGuard,
+    AttemptGate,
     BodyLimit,
     Login,
     LoginRegistry,
@@ -101,6 +102,9 @@ answer's ``X-Total-Count`` header says how many there are in all."""
 PAGE_LIMIT_MAX = 500
 LIVE_MESSAGE_MAX_CHARS = 256
 """The largest message the live feed takes from a page (``{"patient": CODE}``)."""
+BUSY_LOGIN = (
+    "Another login for this account or from this computer is being checked: try again in 1 s."
+)
 LOGIN_CHECK_S = 1.0
 """How often the live feed checks that its login still holds, s."""
 
@@ -430,6 +434,7 @@ def create_app(
         return run_login["sid"]
 
     registry.run_holder = run_holder
+    attempts = AttemptGate()
 
     def hold_run(login: Login, run: dict) -> dict:
         run_login.update(pid=run.get("runner_pid"), sid=login.sid)
@@ -525,7 +530,6 @@ def create_app(
         "Log in again.",
         LoginEnd.PASSWORD_CHANGED: "Your login ended: the account's password was changed. "
         "Log in again with the new one.",
-        LoginEnd.ACCOUNT_CLOSED: "Your login ended: the account was closed.",
     }
 
     @app.get("/login", response_class=HTMLResponse, responses=REDIRECT)
@@ -546,6 +550,16 @@ def create_app(
         username = username.strip()
         name = username if re.fullmatch(USERNAME_PATTERN, username) else None
         address = _remote(request)
+        with attempts.claim(name, address) as claimed:
+            if not claimed:  # parallel guesses would all pass the throttle's check at once
+                answer = page(request, "login.html", status_code=429, error=BUSY_LOGIN)
+                answer.headers["Retry-After"] = "1"
+                return answer
+            return check_login(request, username, name, password, address)
+
+    def check_login(
+        request: Request, username: str, name: str | None, password: str, address: str | None
+    ) -> Response:
         now = clock()
         blocked = accounts.login_blocked(db, name, address, now=now)  # audited there, once
         if blocked is not None:
@@ -635,6 +649,15 @@ def create_app(
     def change_password(request: Request, body: PasswordIn) -> dict:
         login = _login(request)
         address = _remote(request)
+        with attempts.claim(login.username, address) as claimed:
+            if not claimed:
+                raise HTTPException(status_code=429, detail=BUSY_LOGIN,
+                                    headers={"Retry-After": "1"})  # fmt: skip
+            return password_change(request, login, body, address)
+
+    def password_change(
+        request: Request, login: Login, body: PasswordIn, address: str | None
+    ) -> dict:
         # A wrong current password is a failed login: a copied cookie is no oracle.
         blocked = accounts.login_blocked(db, login.username, address, now=clock())
         if blocked is not None:

@@ -34,6 +34,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import os
@@ -41,7 +42,7 @@ import re
 import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -68,6 +69,7 @@ __all__ = [
     "ROLES",
     "THERAPIST",
     "AccessGuard",
+    "AttemptGate",
     "BodyLimit",
     "Login",
     "LoginRegistry",
@@ -481,6 +483,35 @@ class LoginRegistry:
         elif now - entry.login.created_at > self.lifetime:
             entry.ended = LoginEnd.LIFETIME
         return None if entry.ended is not None else entry.login
+
+
+class AttemptGate:
+    """One password check at a time per account name and per client address.
+
+    The throttle counts a failure once its check is over: guesses sent in parallel would
+    all pass its test before the first is counted. A second attempt for the same name
+    or address while one is checked is refused at once (the caller answers 429), never
+    made to wait: no thread of the server waits for another's password check.
+    """
+
+    def __init__(self) -> None:
+        self._busy: set[tuple[str, str]] = set()
+        self._lock = threading.Lock()
+
+    @contextlib.contextmanager
+    def claim(self, username: str | None, address: str | None) -> Iterator[bool]:
+        """``with gate.claim(name, address) as claimed:``; ``claimed`` False: refuse."""
+        keys = {("account", username or ""), ("address", address or "")}
+        with self._lock:
+            claimed = not (keys & self._busy)
+            if claimed:
+                self._busy |= keys
+        try:
+            yield claimed
+        finally:
+            if claimed:
+                with self._lock:
+                    self._busy -= keys
 
 
 def require_role(login: Login, role: str) -> None:

@@ -299,8 +299,6 @@ class LoginEnd(StrEnum):
     """Older than the configured lifetime (``session_lifetime_s``)."""
     PASSWORD_CHANGED = "password_changed"
     """The account's password was changed from another login."""
-    ACCOUNT_CLOSED = "account_closed"
-    """The account was disabled or is gone."""
 
 
 class ConsoleLogin(Base):
