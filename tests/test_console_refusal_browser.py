@@ -95,9 +95,13 @@ def test_the_short_program_is_refused_for_a_post_surgery_knee_then_fitted_and_ru
         "(calibrate, or choose another program)"
     )
     screenshot(page.get_by_test_id("run-refusal"), "refusal")
-    # No run was started: no runner, no session stored.
+    # No run was started: no runner, no session stored; the live feed says so too.
+    page.wait_for_function(
+        "() => { const live = window.rehabpm.live; return live && live.run.state === 'refused'; }"
+    )
     run = page.evaluate("() => window.rehabpm.live.run")
-    assert run["state"] == "refused" and "runner_pid" not in run
+    assert run["refusal"]["reason"] == page.get_by_test_id("run-refusal-reason").inner_text()
+    assert "runner_pid" not in run
     console.note_runners()
     assert console.runners == set()
     with open_database(console.db, create=False) as database:

@@ -318,10 +318,11 @@ class RunManager:
         from sqlalchemy import select
 
         from rehabpm.sessions.models import SessionRecord
+        from rehabpm.sessions.runner import SessionStatus
 
         with self.db.session() as session:
             running = session.scalars(
-                select(SessionRecord).where(SessionRecord.status == "running")
+                select(SessionRecord).where(SessionRecord.status == SessionStatus.RUNNING.value)
             ).first()
         if running is not None:
             pid = (running.settings or {}).get("runner_pid")
@@ -613,9 +614,11 @@ class RunManager:
             from rehabpm.sessions.runner import recover_sessions
 
             recover_sessions(self.db)  # its session, left "running": "aborted"
+        from rehabpm.sessions.runner import SessionStatus
+
         if run.error:
             run.state = RunState.FAILED
-        elif (run.result or {}).get("status") == "refused":
+        elif (run.result or {}).get("status") == SessionStatus.REFUSED:
             run.state = RunState.REFUSED  # refused before motion by the runner's own checks
         else:
             run.state = RunState.FINISHED

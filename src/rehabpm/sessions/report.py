@@ -37,7 +37,7 @@ from rehabpm.reports.readable import readable_html, span_text
 from rehabpm.sessions.db import Database
 from rehabpm.sessions.models import SessionRecord
 from rehabpm.sessions.patients import get_patient
-from rehabpm.sessions.runner import get_session
+from rehabpm.sessions.runner import REFUSED_EXERCISE, get_session
 
 __all__ = ["progress", "progress_figure", "session_report"]
 
@@ -219,7 +219,7 @@ def session_report(db: Database, session_id: int, out: Path | str | None = None)
             ("ended (UTC)", exercise.ended_at.isoformat() if exercise.ended_at else ""),
             ("folder", exercise.folder),
         ]))  # fmt: skip
-        if exercise.status == "refused":
+        if exercise.status == REFUSED_EXERCISE:
             parts.append(f"<p>Refused before motion: {_cell(exercise.experiment.get('error'))}</p>")
             continue
         parts.append("<h4>Metrics</h4>")

@@ -33,6 +33,7 @@ from rehabpm.exercises import ExerciseError, prepare_exercise, run_exercise
 from rehabpm.exercises.modes import LIMITS, Mode
 from rehabpm.exercises.session import END_S
 from rehabpm.patient.model import Patient
+from rehabpm.rt import RunStatus
 from rehabpm.rt.sidecar import process_alive
 from rehabpm.run import Attachment, software_version
 from rehabpm.sessions.audit import record
@@ -179,14 +180,14 @@ class _Session:
         self._store(k, planned, folder, status, metrics, experiment, started, events)
         self.emit("exercise_finished", {**base, "status": status, "metrics": metrics,
                                         "events": [_event_dict(e) for e in events]})  # fmt: skip
-        if status == "fault":
+        if summary.status is RunStatus.FAULT:
             first = summary.safety.events[0] if summary.safety.events else None
             why = summary.fault or (f"{first.code.name}: {first.message}" if first else "fault")
             return SessionStatus.FAULT, f"exercise {k} ({planned.exercise}): {why}"
         for e in summary.safety.events:
             if e.reaction.category in (0, 1) or e.code.name.startswith("OPERATOR_"):
                 return SessionStatus.STOPPED, f"{e.code.name}: {e.message}"
-        if status == "stopped":
+        if summary.status is RunStatus.STOPPED:
             return (SessionStatus.STOPPED,
                     f"exercise {k} ({planned.exercise}): the run was asked to end")  # fmt: skip
         return None, None

@@ -568,9 +568,14 @@
 
     function onLive(message) {
       const run = message.run || { state: "idle" };
-      text($("run-state"), run.state);
-      text($("run-detail"), describeRun(run));
-      showRefusal(run);
+      // A refusal shown from the start's answer stays until the feed says "refused" too or a
+      // run starts: a message sent before the refusal must not show "idle" over it.
+      const stale = refusalShown !== null && run.state !== "refused" && !ACTIVE.has(run.state);
+      if (!stale) {
+        text($("run-state"), run.state);
+        text($("run-detail"), describeRun(run));
+        showRefusal(run);
+      }
       showFitted(run.fit);
       if (message.scene) view.setScene(message.scene);
       const s = message.samples;
