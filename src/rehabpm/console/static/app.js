@@ -421,7 +421,8 @@
     }
 
     async function loadPrograms() {
-      programs = await apiAll("/api/programs");
+      // One page of 500 at most: a page load never fetches every program there may be.
+      programs = await apiAll("/api/programs", 500, 1);
       const chooser = $("program-select");
       chooser.innerHTML = "";
       for (const p of programs) {
