@@ -421,8 +421,9 @@
     }
 
     async function loadPrograms() {
-      // One page of 500 at most: a page load never fetches every program there may be.
-      programs = await apiAll("/api/programs", 500, 1);
+      // One page of 100 at most (a program's JSON is 33 kB at most, about 1 kB as written):
+      // a page load never fetches every program there may be.
+      programs = await apiAll("/api/programs", 100, 1);
       const chooser = $("program-select");
       chooser.innerHTML = "";
       for (const p of programs) {
