@@ -4,7 +4,8 @@ A new clinic's first start: ``rehabpm console`` on an empty database creates the
 schema, the engineer account and the bundled programs, prints the engineer's
 one-time password and serves on 127.0.0.1. A headless Chromium (Debian's
 ``chromium``, through Playwright) then does what the engineer would do by hand:
-logs in, adds a pseudonymised patient with consent, runs the short passive knee
+logs in, changes the one-time password (nothing else is allowed before), adds a
+pseudonymised patient with consent, runs the short passive knee
 program on the twin and waits for its end; the session's metrics come from the
 console's API, as the history's report shows them.
 
@@ -56,6 +57,12 @@ with tempfile.TemporaryDirectory() as folder:
             page.get_by_test_id("login-user").fill("engineer")
             page.get_by_test_id("login-password").fill(password)
             page.get_by_test_id("login-submit").click()
+            # A one-time password is changed before anything else (the console asks).
+            page.get_by_test_id("password-current").fill(password)
+            page.get_by_test_id("password-new").fill("ankle-and-knee-2027")
+            page.get_by_test_id("password-save").click()
+            expect(page.get_by_test_id("password-status")).to_have_text("Changed.")
+            page.get_by_test_id("password-continue").click()
 
             page.get_by_test_id("patient-new").click()
             page.get_by_test_id("patient-code").fill("P-0004")
