@@ -14,7 +14,13 @@ from typer.testing import CliRunner
 
 from rehabpm.cli import app
 from rehabpm.exercises import run_exercise
-from rehabpm.reports.readable import MISSING, metric_rows, readable_html, readable_text
+from rehabpm.reports.readable import (
+    MISSING,
+    key_label,
+    metric_rows,
+    readable_html,
+    readable_text,
+)
 
 METRICS = {
     "range_of_motion_deg": {
@@ -111,6 +117,8 @@ def test_settings_are_written_out_as_words_not_json():
     shown = readable_html(program)
     assert "{" not in shown and "[" not in shown and "&quot;" not in shown
     assert "<li>knee: 65 deg</li>" in shown and "<li>hold: 4 s</li>" in shown
+    assert [key_label(k) for k in ("duration_cap_s", "force_limit_scale")] == [
+        "duration cap (s)", "force limit scale"]  # fmt: skip
     assert readable_text({"speed_deg_s": 6.0, "on": True, "gain": None}) == (
         f"speed 6 deg/s; on yes; gain {MISSING}")  # fmt: skip
 

@@ -9,6 +9,7 @@ A temporary SQLite file per module; the sessions that run are real (short, locks
 from __future__ import annotations
 
 import json
+import math
 from datetime import UTC, datetime
 
 import numpy as np
@@ -17,7 +18,7 @@ import sqlalchemy as sa
 from alembic import command
 from alembic.config import Config
 
-from rehabpm.exercises.catalogue import plan_exercise
+from rehabpm.exercises.catalogue import allowed_knee_range, plan_exercise
 from rehabpm.exercises.feasibility import ROM_MARGIN_DEG
 from rehabpm.patient.loop import LegModel
 from rehabpm.robot import Robot
@@ -108,9 +109,13 @@ def test_the_usable_range_keeps_the_exercises_check_margin_inside_the_patients()
 
 
 def test_several_exercises_that_do_not_fit_are_each_named(db):
+    # The first exercise fits: the knee range this robot takes the patient's leg through.
+    leg = LegModel.default(patient_model(db, POST_SURGERY), Robot.load(ROBOT))
+    lo, hi = (math.degrees(a) for a in allowed_knee_range("knee_flexion_extension", leg))
     add_program(db, {"name": "mixed_ranges", "robot": ROBOT, "exercises": [
         {"exercise": "knee_flexion_extension",
-         "parameters": {"knee_min_deg": 50.0, "knee_max_deg": 52.0, "repetitions": 1}},
+         "parameters": {"knee_min_deg": round(lo, 1), "knee_max_deg": round(hi, 1),
+                        "repetitions": 1}},
         {"exercise": "knee_flexion_extension",
          "parameters": {"knee_min_deg": 60.0, "knee_max_deg": 80.0, "repetitions": 1}},
         {"exercise": "wall_squat", "parameters": {"knee_deg": 65.0, "force_n": 20.0}},

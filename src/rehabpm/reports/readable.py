@@ -21,6 +21,7 @@ from typing import Any
 
 __all__ = [
     "MetricRow",
+    "key_label",
     "metric_rows",
     "readable_html",
     "readable_text",
@@ -97,6 +98,12 @@ def _unit_of(key: str) -> tuple[str, str]:
         if key.endswith(suffix):
             return _words(key[: -len(suffix)]), unit
     return _words(key), ""
+
+
+def key_label(key: str) -> str:
+    """A key as a label: ``duration_cap_s`` -> ``duration cap (s)``."""
+    words, unit = _unit_of(key)
+    return f"{words} ({unit})" if unit else words
 
 
 def readable_text(value: Any, unit: str = "") -> str:

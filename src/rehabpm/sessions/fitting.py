@@ -24,7 +24,9 @@ When some exercise's knee angles leave the usable range, it also works out the
 to the most angle the program gives) onto the range every exercise with knee
 angles can use with this leg on this robot
 (:func:`~rehabpm.exercises.catalogue.allowed_knee_range`: inside the usable
-range, where the robot takes the leg). The fitted program is checked again; it
+range, where the robot takes the leg), and no closer to the ends of the
+patient's range than a planned angle is put
+(:data:`rehabpm.sessions.programs.ROM_MARGIN_DEG`, 7 deg). The fitted program is checked again; it
 is offered only if every exercise passes. A session runs it only when asked
 (``run_session(..., fit_to_patient=True)``, ``rehabpm session run
 --fit-to-patient``, the console's button); what was scaled is then kept in the
@@ -53,6 +55,7 @@ from rehabpm.sessions.programs import (
     inside_knee_range,
     prescribed_exercises,
 )
+from rehabpm.sessions.programs import ROM_MARGIN_DEG as PLANNED_MARGIN_DEG
 from rehabpm.sessions.settings import get_settings
 
 __all__ = [
@@ -257,9 +260,11 @@ def _scale(value: float, source: tuple[float, float], target: tuple[float, float
         scaled = 0.5 * (t_lo + t_hi)  # one angle only: the middle of what can be used
     else:
         scaled = t_lo + (value - p_lo) * (t_hi - t_lo) / (p_hi - p_lo)
-    # Rounded, and kept inside the target (the rounding may step out by 0.05 deg).
-    return min(max(round(scaled, FITTED_DIGITS), math.ceil(t_lo * 10) / 10),
-               math.floor(t_hi * 10) / 10)  # fmt: skip
+    # Rounded, and kept inside the target (the rounding may step out by 0.05 deg); the
+    # target's ends to 1e-6 deg first, so that 53.9999999 stays 54.
+    lowest = math.ceil(round(t_lo * 10**FITTED_DIGITS, 6)) / 10**FITTED_DIGITS
+    highest = math.floor(round(t_hi * 10**FITTED_DIGITS, 6)) / 10**FITTED_DIGITS
+    return min(max(round(scaled, FITTED_DIGITS), lowest), highest)
 
 
 def _fitting(
@@ -269,7 +274,10 @@ def _fitting(
     with_knee = [p for p in prescribed if _knee_angles(p.parameters)]
     angles = [v for p in with_knee for v in _knee_angles(p.parameters).values()]
     source = (min(angles), max(angles))
-    target_lo, target_hi = -math.inf, math.inf
+    # No closer to the patient's range's ends than a planned angle may be (inside_knee_range
+    # would move it again), and where every exercise's path can go.
+    target_lo = knee_range[0] + PLANNED_MARGIN_DEG
+    target_hi = knee_range[1] - PLANNED_MARGIN_DEG
     for p in with_knee:
         free = {k: v for k, v in p.parameters.items() if k not in KNEE_ANGLE_PARAMETERS}
         try:
@@ -315,7 +323,9 @@ def program_fit(
     robot = robot or get_settings(db)["robot"] or program.robot
     patient: Patient = patient_model(db, patient_code)
     rom = patient.range_of_motion
-    knee_range = (math.degrees(float(rom.min_rad[KNEE])), math.degrees(float(rom.max_rad[KNEE])))
+    # In degrees as the file and the calibration give it (not 59.99999999999999).
+    knee_range = (round(math.degrees(float(rom.min_rad[KNEE])), 9),
+                  round(math.degrees(float(rom.max_rad[KNEE])), 9))  # fmt: skip
     calibration = accepted_calibration(db, patient_code)
     source = "patient file" if calibration is None else f"accepted calibration {calibration.id}"
     usable = (knee_range[0] + ROM_MARGIN_DEG, knee_range[1] - ROM_MARGIN_DEG)

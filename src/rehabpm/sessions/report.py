@@ -33,7 +33,7 @@ from sqlalchemy import select
 
 from rehabpm.recording.reader import read_arrays
 from rehabpm.reports.exercise import EXERCISE_FIGURES, metrics_table_html, write_exercise_figures
-from rehabpm.reports.readable import readable_html, span_text
+from rehabpm.reports.readable import key_label, readable_html, span_text
 from rehabpm.sessions.db import Database
 from rehabpm.sessions.models import SessionRecord
 from rehabpm.sessions.patients import get_patient
@@ -199,8 +199,10 @@ def session_report(db: Database, session_id: int, out: Path | str | None = None)
         ("ended (UTC)", row.ended_at.isoformat() if row.ended_at else "not ended"),
         ("status", row.status), ("stop reason", row.stop_reason or ""), ("folder", row.folder),
     ]  # fmt: skip
-    hidden = ("runner_pid", "runner_host")  # the machine's, not the session's
-    settings = [(key, row.settings[key]) for key in sorted(row.settings) if key not in hidden]
+    # The machine's, not the session's; the fit has its own section.
+    hidden = ("runner_pid", "runner_host", "fit")
+    settings = [(key_label(key), row.settings[key]) for key in sorted(row.settings)
+                if key not in hidden]  # fmt: skip
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{_STYLE}</style></head><body><h1>{html.escape(title)}</h1>",
