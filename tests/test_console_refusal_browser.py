@@ -26,7 +26,13 @@ from console_browser_helpers import (
     initialise_console,
     screenshot,
 )
-from rehabpm.sessions import create_account, get_session, list_sessions, open_database
+from rehabpm.sessions import (
+    audit_entries,
+    create_account,
+    get_session,
+    list_sessions,
+    open_database,
+)
 from rehabpm.sessions.fitting import program_fit
 
 PATIENT = "P-0801"
@@ -107,6 +113,9 @@ def test_the_short_program_is_refused_for_a_post_surgery_knee_then_fitted_and_ru
     with open_database(console.db, create=False) as database:
         assert list_sessions(database, PATIENT) == []
         fit = program_fit(database, PROGRAM, PATIENT)
+        [refused] = [e for e in audit_entries(database) if e.action == "session.refused"]
+    assert (refused.username, refused.target) == (THERAPIST, PATIENT)
+    assert refused.detail == {"program": PROGRAM, "reason": fit.reason}
     into_lo, into_hi = fit.scaled_into_deg
     assert 6.0 <= into_lo < into_hi <= 54.0  # inside the usable range
     expect(page.get_by_test_id("run-fit-offer")).to_have_text(f"It can be fitted: {fit.offer}.")
