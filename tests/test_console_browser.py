@@ -22,8 +22,11 @@ Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console'
 promises, with what was measured here while other engineers loaded this 2-core machine
 (load average 5-11): the stop's latency from the click to the loop's category 1 event
 (<= 50 ms; 5-31 ms), the live view's and the plots' frame rates (>= 20 Hz; 40-45 Hz),
-and the history shown in another tab during a run (< 1 s; 350-420 ms, and 3.4 s once at
-load average 11, when the module failed there and on a 9 s element picture).
+and the history shown in another tab during a run (< 1 s; 350-420 ms at load average
+5-8; 1.1-3.4 s at 11-16, where it fails). The pictures of the live view are the canvases'
+pixels read in the page, and "End session" is its button's click handler: an element's
+screenshot and Playwright's click wait for the element to stand still for two frames,
+which the live page on a machine at load average 11-19 did not give within 30 s.
 
 The measured numbers are printed (``pytest -s``). ``REHABPM_SCREENSHOTS=docs/console``
 also writes the pictures of docs/console.md.
@@ -63,7 +66,6 @@ START_TIMEOUT_MS = 60_000
 """Bounds a hang only: from the start's click to "running" (the runner's process starts,
 builds the twin and the loop) took 3.7-9.1 s here under other engineers' load."""
 PLOTS = ("knee-plot", "force-plot", "error-plot")
-SHOT_TIMEOUT_MS = 60_000
 
 expect.set_options(timeout=10_000)
 
@@ -273,16 +275,18 @@ def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean(np.any(a != b, axis=2)))
 
 
-def plot_pixels(page: Page) -> dict[str, np.ndarray]:
-    """The live plots' canvases as drawn now (their PNG from the page), (h, w, 3) uint8 each."""
+def canvas_pixels(page: Page, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Canvases as drawn now (their PNG from the page), (h, w, 3) uint8 each. Read in the
+    page, not by an element's screenshot: that waits for the element to stand still for
+    two frames, which a loaded machine's live page did not give it within 30 s."""
     drawn = page.evaluate(
         "(names) => names.map((name) => "
         "document.querySelector(`[data-testid=\"${name}\"]`).toDataURL('image/png'))",
-        list(PLOTS),
+        list(names),
     )
     return {
         name: pixels(base64.b64decode(url.split(",", 1)[1]))
-        for name, url in zip(PLOTS, drawn, strict=True)
+        for name, url in zip(names, drawn, strict=True)
     }
 
 
@@ -415,12 +419,11 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
     therapist["patient_page"] = patient_tab
     start_run(tab)
     wait_for_run_time(tab, 1.2)  # the knee moves (after the program's 1 s settle)
-    view = tab.get_by_test_id("robot-view")
-    # An element's picture waits for the page's fonts and a frame: bounded for a hang only.
-    before, plots_before = view.screenshot(timeout=SHOT_TIMEOUT_MS), plot_pixels(tab)
+    canvases = ("robot-view", *PLOTS)
+    before = canvas_pixels(tab, canvases)
     knee = [counters(tab)["live"]["knee_deg"]]
     rate_3d_hz, rate_plot_hz = frame_rates(tab)  # and 1 s of motion between the pictures
-    after, plots_after = view.screenshot(timeout=SHOT_TIMEOUT_MS), plot_pixels(tab)
+    after = canvas_pixels(tab, canvases)
     knee.append(counters(tab)["live"]["knee_deg"])
     # The knee's spread over the second, not the difference of its ends: the two ends
     # may straddle the turn at 80 deg and read nearly the same angle.
@@ -428,9 +431,7 @@ def test_a_run_shows_the_robot_and_the_plots_live(therapist: dict) -> None:
         tab.wait_for_timeout(100)
         knee.append(counters(tab)["live"]["knee_deg"])
     knee_moved = max(knee) - min(knee)
-    changed = {"robot-view": changed_fraction(pixels(before), pixels(after))}
-    for name in PLOTS:
-        changed[name] = changed_fraction(plots_before[name], plots_after[name])
+    changed = {name: changed_fraction(before[name], after[name]) for name in canvases}
     print(f"\nconsole: 3D view {rate_3d_hz:.1f} Hz, plots {rate_plot_hz:.1f} Hz; the knee moved "
           f"{knee_moved:.1f} deg between two pictures, their pixels changed "
           + ", ".join(f"{k} {100 * v:.2f}%" for k, v in changed.items()))  # fmt: skip
@@ -481,7 +482,11 @@ def test_the_therapist_ends_the_run_with_the_end_button(therapist: dict) -> None
     tab = therapist["page"]
     therapist.pop("patient_page").close()
     expect(tab.get_by_test_id("run-state")).to_have_text("running")  # the long program
-    tab.get_by_test_id("session-stop").click()
+    end = tab.get_by_test_id("session-stop")
+    expect(end).to_be_enabled()
+    # The button's own click handler, without waiting for the button to stand still for
+    # two frames (a loaded machine's live page did not give it that within 30 s).
+    end.dispatch_event("click")
     session_id = finished_session(tab)
     therapist["sessions"]["ended"] = session_id
     # A graceful end: the reference brakes to rest, no safety event.

@@ -173,7 +173,17 @@ def test_the_urdf_sent_is_the_robots(session):
 
 
 def test_commands_pass_the_limit_checks_and_are_refused_with_a_diagnostic(session):
+    """The peer's commands go at its own times after its first state (the trajectory's
+    waypoint at 3.5 + 1.5 s, plus the bridge's 0.1 s lead), and it listens 6.5 s; the run
+    lasts 7.5 s. So the waypoint is reached before the run ends if the peer's first state
+    came within 2.4 s of the run's start (printed: the peer's start after the bridge's
+    first state)."""
     run, peer, geometry, q_target = session
+    n_first, s_first = next((n, s) for n, s in peer["bridge_published"] if n > 0)
+    published_first_ns = s_first - (n_first - 1) * round(1e9 / RATE_HZ)
+    late_s = (peer["/joint_states"]["stamps_ns"][0] - published_first_ns) / 1e9
+    print(f"ros2: the peer's first state {late_s:.2f} s after the bridge's first")
+    assert late_s < 2.4
     commands = run.summary.attachments["ros2"]["commands"]
     assert commands["accepted"] == 2 and commands["refused"] == 2, commands
     assert commands["adopted"] == 2 and commands["late"] == 0
