@@ -47,18 +47,13 @@ WALL_CLOCK_MODULES = frozenset({
     "test_console_refusal_browser",
     "test_console_runs",
     "test_distributed",
-    "test_handoff",
-    "test_mcap",
     "test_netft",
     "test_netft_loop",
     "test_operator_link",
-    "test_recorder",
-    "test_recording_interaction",
     "test_recording_process",
     "test_ros2_bridge",
     "test_rt_executors",
     "test_run",
-    "test_shm",
 })  # fmt: skip
 """Test modules whose results depend on keeping up with the wall clock: real-time loops,
 processes and threads that must keep up, a rate or a latency asserted, a browser.
@@ -82,9 +77,14 @@ PROCESS_MODULES = frozenset({
     "test_console_security",
     "test_console_security_browser",
     "test_faults_dask",
+    "test_handoff",
     "test_hardware_backend",
     "test_install",
+    "test_mcap",
+    "test_recorder",
+    "test_recording_interaction",
     "test_sessions_run",
+    "test_shm",
     "test_study_engine",
 })  # fmt: skip
 """Test modules that start other processes, threads or sockets, or use the wall clock, only
