@@ -439,3 +439,43 @@ def test_the_pose_stops_at_a_bound_within_the_deceleration(robot):
     assert np.min(acc[: arrival - 1]) >= -a * (1.0 + 1e-9)
     # The arrival takes what is left of the room (less than one step of the profile).
     assert np.min(acc) >= -1.1 * a
+
+
+def test_the_law_holds_exactly_until_the_braking_distance_of_a_bound(robot):
+    # 50 N towards x's bound 60 mm away, below the speed limit (50 / 894 = 0.056 m/s): the
+    # bounded admittance follows the unbounded one sample for sample until the pose is
+    # within braking_distance of the bound, and brakes only inside it.
+    from rehabpm.components.admittance import braking_distance
+
+    bound = X0[0] + 0.06
+    box = {"pose_min": [-0.1, 0.6, -0.25, -0.12], "pose_max": [bound, 0.85, 0.25, 0.12]}
+    bounded = Rig(robot, mode="active", check_reachability=False, **box)
+    free = Rig(robot, mode="active", **WIDE)
+    distance = braking_distance(0.08, 0.5, T)
+    assert distance == pytest.approx(0.08**2 / (2 * 0.5) + 0.04 * T)
+    xs, refs = [], []
+    for _ in range(3000):
+        xs.append(bounded.step((50.0, 0.0, 0.0, 0.0))[0])
+        refs.append(free.step((50.0, 0.0, 0.0, 0.0))[0])
+    xs, refs = np.array(xs), np.array(refs)
+    outside = bound - xs > distance
+    assert outside.sum() > 1000  # most of the push is in the free zone
+    np.testing.assert_array_equal(xs[outside], refs[outside])
+    # Braking begins inside the zone (at this speed v^2 / (2 a) = 3.1 mm from the bound).
+    first = int(np.flatnonzero(xs != refs)[0])
+    assert 0.0 < bound - xs[first - 1] <= distance
+    assert xs[-1] == pytest.approx(bound, abs=1e-6)
+
+
+def test_an_axis_whose_bounds_are_equal_is_held(robot):
+    # pose_min == pose_max: the exercise prescribes that axis (the footplate's pitch).
+    rig = Rig(robot, mode="active", pose_min=[-0.1, 0.6, 0.05, -0.12],
+              pose_max=[0.12, 0.85, 0.05, 0.12], check_reachability=False)  # fmt: skip
+    x0 = [0.0, 0.70, 0.05, 0.0]
+    poses = np.array([rig.step((20.0, 0.0, 3.0, 0.0), x0=x0) for _ in range(500)])
+    np.testing.assert_array_equal(poses[:, 2], 0.05)
+    assert rig.velocity[2] == 0.0
+    assert poses[-1, 0] > x0[0] + 0.005  # x still moves
+    with pytest.raises(ComponentError, match=r"pose_min\[2\].*not be above"):
+        Admittance("adm", {"pose_min": [-0.1, 0.6, 0.06, -0.12],
+                           "pose_max": [0.12, 0.85, 0.05, 0.12]})  # fmt: skip

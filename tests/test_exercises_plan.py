@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from rehabpm.exercises import EXERCISES, ExerciseError, Mode, prepare_exercise
-from rehabpm.exercises.feasibility import BRAKE_USE, ROM_MARGIN_DEG, largest_effort
+from rehabpm.exercises.feasibility import (
+    BRAKE_USE,
+    ROM_MARGIN_DEG,
+    STROKE_ROOM_M,
+    largest_effort,
+)
 from rehabpm.patient import LEG_JOINT_NAMES
 from rehabpm.patient.loop import LegModel
 from rehabpm.patient.model import Patient
@@ -18,8 +23,21 @@ from rehabpm.statics import holding_forces
 PRESETS = ("healthy_adult", "post_surgery_knee", "spastic_knee")
 
 
-@pytest.mark.parametrize("preset", PRESETS)
-@pytest.mark.parametrize("name", sorted(EXERCISES))
+REFUSED_ON_THE_LAB = {
+    ("knee_torque", "post_surgery_knee"): "knee_torque's yaw axis stays 18 deg from the "
+    "shank within the patient's 0-54 deg (tests/test_exercises_matrix.py, REFUSED)",
+}
+
+
+@pytest.mark.parametrize(
+    ("name", "preset"),
+    [
+        pytest.param(name, preset, marks=pytest.mark.xfail(
+            strict=True, raises=ExerciseError, reason=REFUSED_ON_THE_LAB[(name, preset)]))
+        if (name, preset) in REFUSED_ON_THE_LAB else (name, preset)
+        for preset in PRESETS for name in sorted(EXERCISES)
+    ],
+)  # fmt: skip
 def test_every_exercise_passes_its_checks_on_the_labs_configuration(name, preset):
     leg, plan, check = prepare_exercise(name, f"patients/{preset}.toml", robot="upv_lab_config1")
     assert plan.mode is EXERCISES[name].default_mode
@@ -49,11 +67,16 @@ def test_knee_flexion_extension_takes_the_knee_through_the_range_asked():
 
 
 def test_a_fitted_range_is_the_widest_feasible_and_said_so():
-    _, plan, _ = prepare_exercise(
-        "knee_flexion_extension", "patients/healthy_adult.toml", robot="paper"
+    # On the lab's configuration (the paper's robot takes no default push: below): from
+    # where limb 1 is 5 mm inside its stroke (53 deg; at home, 50 deg, it is 3.9 mm) to
+    # where the path would leave the safety monitor's workspace (x = -0.10 m).
+    _, plan, check = prepare_exercise(
+        "knee_flexion_extension", "patients/healthy_adult.toml", robot="upv_lab_config1"
     )
     knee = np.degrees(plan.path_angles[:, 1])
-    assert 40.0 < knee[0] < knee[-1] < 75.0
+    assert knee[0] == pytest.approx(53.0) and knee[-1] == pytest.approx(82.0)
+    assert plan.path[:, 0].min() >= -0.10
+    assert check.q_min_margin_m >= STROKE_ROOM_M
     assert any("widest" in note for note in plan.notes)
 
 
@@ -61,28 +84,30 @@ def test_a_range_beyond_the_patients_is_refused_before_motion():
     with pytest.raises(ExerciseError, match=r"knee_flexion.*outside the patient's range"):
         prepare_exercise(
             "knee_flexion_extension", "patients/post_surgery_knee.toml", robot="upv_lab_config1",
-            parameters={"knee_min_deg": 50.0, "knee_max_deg": 75.0},
+            parameters={"knee_min_deg": 55.0, "knee_max_deg": 75.0},
         )  # fmt: skip
 
 
 def test_the_papers_geometry_refuses_what_its_brakes_cannot_hold():
     # The paper geometry's yaw is weakly held (docs/interaction.md): a yawed platform
-    # with a leg on it needs more than the brakes' 251 N on limb 3.
-    with pytest.raises(ExerciseError, match="brake"):
-        prepare_exercise("knee_torque", "patients/healthy_adult.toml", robot="paper")
-    with pytest.raises(ExerciseError, match="no knee angle"):
-        prepare_exercise("decline_eccentric_squat", "patients/healthy_adult.toml", robot="paper")
+    # with a leg on it needs more than the brakes' 251 N on limb 3. (The healthy pusher's
+    # 4 N m: a patient with the default 10 N m is refused by that push already.)
+    with pytest.raises(ExerciseError, match=r"at rest with the leg on the platform.*brake"):
+        prepare_exercise("knee_torque", "patients/healthy_active.toml", robot="paper")
+    with pytest.raises(ExerciseError, match=r"no knee angle .* that this robot can hold"):
+        prepare_exercise("decline_eccentric_squat", "patients/healthy_active.toml", robot="paper")
 
 
 def test_an_effort_the_brakes_cannot_hold_is_refused_and_a_default_one_is_capped():
+    # The healthy pusher (4 N m): the paper's robot takes that push where it holds the knee.
     robot = Robot.load("paper")
     with pytest.raises(ExerciseError, match="brake"):
         prepare_exercise(
-            "anteroposterior_force", "patients/healthy_adult.toml", robot=robot,
+            "anteroposterior_force", "patients/healthy_active.toml", robot=robot,
             parameters={"force_n": 60.0},
         )  # fmt: skip
     leg, plan, check = prepare_exercise(
-        "anteroposterior_force", "patients/healthy_adult.toml", robot=robot
+        "anteroposterior_force", "patients/healthy_active.toml", robot=robot
     )
     level = float(np.linalg.norm(plan.target))
     assert level < 40.0  # the nominal 40 N capped

@@ -18,6 +18,7 @@ from rehabpm.patient import (
     knee_load,
     knee_load_one,
     leg_angles,
+    leg_effort_plate_wrench,
     leg_static_plate_wrench,
     pose_for,
     reachable_knee_range,
@@ -443,3 +444,35 @@ def test_the_relaxed_legs_plate_wrench_does_the_work_of_its_potential(healthy):
         th = pose[2]
         generalised = np.array([W[0], W[2], W[4], W[3] * math.sin(th) + W[5] * math.cos(th)])
         np.testing.assert_allclose(generalised, -grad, atol=1e-5)
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+def test_a_knee_torque_loads_the_plate_along_the_hip_ankle_line_by_virtual_work(
+    healthy, robot_name
+):
+    """A knee extension torque tau, the other joints relaxed: the generalised force on
+    (x, z, pitch, yaw) is the torque's work per pose displacement, -tau d knee / d pose;
+    the force lies on the hip-ankle line, tau / d (d: the knee's distance from it)."""
+    patient, seat, placement, robot = leg_of(healthy, robot_name)
+    tau = 12.0
+    for pose in ([0.0, 0.66, 0.0, 0.0], [0.03, 0.64, 0.05, 0.0], [-0.05, 0.70, -0.08, 0.0]):
+        pose = np.array(pose)
+        h = 1e-6
+        knee = [leg_angles(patient, seat, placement, robot, pose + e)[1] for e in np.eye(4) * h]
+        knee_back = [leg_angles(patient, seat, placement, robot, pose - e)[1]
+                     for e in np.eye(4) * h]  # fmt: skip
+        dknee = (np.array(knee) - np.array(knee_back)) / (2 * h)
+        W = leg_effort_plate_wrench(patient, seat, placement, robot, pose, tau)
+        th = pose[2]
+        generalised = np.array([W[0], W[2], W[4], W[3] * math.sin(th) + W[5] * math.cos(th)])
+        np.testing.assert_allclose(generalised, -tau * dknee, atol=1e-6)
+        # Along the line from the hip to the ankle, tau / d of it.
+        q = leg_angles(patient, seat, placement, robot, pose)
+        ankle = bodies_at(patient, seat, placement, robot, pose)["A"]
+        line = ankle - np.array(seat.p_f_hip_m)
+        a, b = patient.thigh.length_m, patient.shank.length_m
+        d = a * b * math.sin(q[1]) / np.linalg.norm(line)
+        np.testing.assert_allclose(W[:3], tau / d * line / np.linalg.norm(line), atol=1e-9)
+        # Flexion is the opposite load.
+        flexing = leg_effort_plate_wrench(patient, seat, placement, robot, pose, -tau)
+        np.testing.assert_allclose(flexing, -W, atol=1e-12)

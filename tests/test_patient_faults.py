@@ -88,7 +88,8 @@ def test_a_patient_resisting_the_flexion_reverses_it_without_a_stop(patient_camp
     entry = entries["reverse_on_load"]
     assert entry["events"] == [] and entry["run"]["final_mode"] == SafetyMode.RUN.name
     assert entry["measured"]["reversals"] >= 1
-    assert entry["measured"]["first_reversal_s"] == pytest.approx(3.775, abs=0.05)
+    # 3.775 s before issue 25: the fitted range now starts 5 mm inside the strokes (53 deg)
+    assert entry["measured"]["first_reversal_s"] == pytest.approx(3.885, abs=0.05)
     force = np.linalg.norm(_trace(out, entry)["wrench_f"][:, :3], axis=1)
     assert 30.0 < force.max() <= 150.0  # measured 34 N
 

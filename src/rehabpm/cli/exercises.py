@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from rehabpm.cli.format import DEPLOYMENT_ERRORS, EXIT_NOT_CONVERGED, errors_to_exit, stdout, table
+from rehabpm.exercises.modes import DEFAULT_ROBOT
 from rehabpm.reports.readable import metric_rows
 
 __all__ = ["exercise_app", "exercise_list", "exercise_run"]
@@ -55,8 +56,14 @@ def exercise_run(
         typer.Option("--mode", help="passive, active_assisted, active, resistive or isometric."),
     ] = None,
     robot: Annotated[
-        str, typer.Option("--robot", help="A robot file or a bundled name.")
-    ] = "paper",
+        str,
+        typer.Option(
+            "--robot",
+            help=f"A robot file or a bundled name. The default, {DEFAULT_ROBOT}, runs every "
+            "exercise in every mode with every bundled patient; the paper's robot refuses "
+            "most with a leg on it.",
+        ),
+    ] = DEFAULT_ROBOT,
     duration: Annotated[
         float | None, typer.Option("--duration", metavar="S", help="Default: the program's.")
     ] = None,

@@ -334,6 +334,10 @@ def session_run(
 ) -> None:
     """Run a program for a patient on the twin; each exercise is recorded and stored.
 
+    The robot is the "robot" setting's, else the program's own (the bundled programs name
+    upv_lab_config1, the default of "rehabpm exercise run", on which every exercise runs in
+    every mode with every bundled patient).
+
     A program that does not fit the patient is refused before anything moves (stored as
     "refused", exit code 2), with the reason in the patient's terms and the fitting that
     --fit-to-patient would run, if there is one."""

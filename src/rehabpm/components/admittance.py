@@ -97,6 +97,7 @@ __all__ = [
     "Admittance",
     "AdmittanceProperties",
     "InteractionMode",
+    "braking_distance",
     "exact_discretisation",
 ]
 
@@ -126,6 +127,8 @@ class AdmittanceProperties(BaseModel):
     offset_max: Finite4 = [0.15, 0.15, 0.35, 0.35]
     pose_min: Finite4 = [-0.10, 0.60, -0.25, -0.12]
     pose_max: Finite4 = [0.12, 0.85, 0.25, 0.12]
+    """The box the pose stays in. ``pose_min[k] == pose_max[k]``: axis ``k`` is held at that
+    value (an exercise that prescribes it, e.g. the footplate's pitch)."""
     check_reachability: bool = True
     ik_retry_s: Positive = 0.05
     resistive_damping: NonNegative4 = [894.0, 894.0, 22.35, 4470.0]
@@ -167,10 +170,10 @@ class AdmittanceProperties(BaseModel):
                     f"offset_min[{k}] = {lo} and offset_max[{k}] = {hi} must bracket 0 "
                     "(offset_min <= 0 <= offset_max, not equal)"
                 )
-            if not self.pose_min[k] < self.pose_max[k]:
+            if not self.pose_min[k] <= self.pose_max[k]:
                 raise ValueError(
-                    f"pose_min[{k}] = {self.pose_min[k]} must be below "
-                    f"pose_max[{k}] = {self.pose_max[k]}"
+                    f"pose_min[{k}] = {self.pose_min[k]} must not be above "
+                    f"pose_max[{k}] = {self.pose_max[k]} (equal: the axis is held)"
                 )
         return self
 
@@ -193,6 +196,16 @@ def exact_discretisation(
     E = scipy.linalg.expm(aug * period_s)
     phi = (float(E[0, 0]), float(E[0, 1]), float(E[1, 0]), float(E[1, 1]))
     return phi, (float(E[0, 2]), float(E[1, 2]))
+
+
+def braking_distance(max_velocity: float, limit_deceleration: float, period_s: float) -> float:
+    """How far from a bound of the pose box the admittance may brake (m or rad): the step
+    is capped only where the speed exceeds what stops at the bound within
+    ``limit_deceleration``, and at most ``max_velocity`` that is the discrete profile's
+    ``v^2 / (2 a) + v T / 2`` (the inverse of :func:`_braking_speed`). Farther than this from
+    every bound the configured law ``M a + D v + K e = u`` holds unchanged."""
+    v, a = max_velocity, limit_deceleration
+    return v * v / (2.0 * a) + 0.5 * v * period_s
 
 
 def _braking_speed(room: float, aT: float, T: float) -> float:
@@ -349,6 +362,10 @@ class Admittance(Component):
         self._assist_out = [0.0] * 4
         self.ik_rejections = 0
         """Steps refused because the IK could not reach them (since start)."""
+        self.stroke_brakings = 0
+        """Steps scaled down near a joint's stroke (since start): the law did not hold."""
+        self.blocked_brakings = 0
+        """Steps braked because ``blocked`` forbade their direction (since start)."""
         self.compliant = False
         """Latched once the ``compliant`` input was 1."""
         self._compliant_x = [0.0] * 4
@@ -473,6 +490,7 @@ class Admittance(Component):
             elif (b > 0.0 and step > 0.0) or (b < 0.0 and step < 0.0):
                 # Blocked (the patient's range of motion near): brake to rest in that
                 # direction within the deceleration, never in one cycle.
+                self.blocked_brakings += 1
                 slower = max(abs(vk) - aT[k], 0.0)
                 v_new = slower if step > 0.0 else -slower
                 s_new = sk + v_new * T
@@ -576,6 +594,7 @@ class Admittance(Component):
                 ratio = min(ratio, cap / abs(dq))
         if ratio >= 1.0:
             return q
+        self.stroke_brakings += 1
         s, v, x = self._s, self._v, self._x
         base_abs = self._absolute
         for k in range(4):

@@ -26,9 +26,13 @@ b. **Spasm**: the force opposing the motion rising faster than
    ``spasm_rate_n_per_s`` (over ``spasm_window_s``) while above
    ``spasm_force_n``: the same sequence, ``SPASM``. The opposing force is the
    generalised force ``(Fx, Fz, My / l, Mz / l)`` (``l = moment_arm_m``) against
-   the unit motion in ``(x, z, pitch l, yaw l)``; at rest, its norm. The rate's window
-   restarts when the platform comes to rest or starts moving (the two measures differ
-   for a steady force: that switch is no rise).
+   the unit motion in ``(x, z, pitch l, yaw l)``; at rest, the norm of its change since
+   the rest began (what the relaxed leg itself puts on the plate away from the tare pose
+   is no effort). Its rise is the
+   change of the (low-passed) generalised force over the window along the present
+   opposing direction (at rest, along the force itself): a steady force is no rise when
+   the platform comes to rest, starts moving or turns back (the measures differ across
+   those switches, the force does not).
 c. **Range of motion** from the measured pose through the ``leg_model``
    resource (``angles(pose) -> 4 angles``, ``min_rad``, ``max_rad``): within
    ``rom_margin_deg`` of a limit, the task directions whose finite-difference
@@ -115,7 +119,7 @@ class PatientSafetyProperties(BaseModel):
     spasm_force_n: Positive = 40.0
     spasm_window_s: Positive = 0.05
     spasm_filter_s: NonNegative = 0.015
-    """The opposing force is low-passed with this time constant before its rate is taken
+    """The generalised force is low-passed with this time constant before its rise is taken
     (0: not): the twin's interaction force swings by +/-15 N from sample to sample in a
     passive motion (the strapped foot shaken at the loop's rate), which read as 950 N/s
     between two single samples and tripped the check on a relaxed leg."""
@@ -220,14 +224,14 @@ class PatientSafety(Component):
         self._hold_latched = False
         self._force_t0: float | None = None
         self._spasm_t0: float | None = None
-        self._ring = [0.0] * self._window_n
+        self._ring = [[0.0] * 4 for _ in range(self._window_n)]
         self._ring_i = 0
         self._ring_filled = False
-        self._ring_at_rest = True
+        self._g_lp = [0.0] * 4
+        self._rest_origin: list[float] | None = None
         self._pose_prev: list[float] | None = None
         self._v_filtered = [0.0] * 4
         self._v_slow = [0.0] * 4
-        self._opposing_lp = 0.0
         self._rest_s = 0.0
         self._drift_lp: list[float] | None = None
         self._drift_ref: list[float] | None = None
@@ -350,31 +354,45 @@ class PatientSafety(Component):
                     f"{p.force_limit_n} N / {p.torque_limit_nm} N m at t = {t0:.3f} s; "
                     f"compliant for {now - t0:.3f} s, then hold",
                 )
-        # The force opposing the motion, in (x, z, pitch l, yaw l) (module docstring).
+        # The force opposing the motion, in (x, z, pitch l, yaw l) (module docstring): the
+        # generalised force low-passed, its rise over the window taken along the present
+        # opposing direction (a steady force does not rise when the motion stops, starts or
+        # turns back, whichever measure of "opposing" applies).
         arm = p.moment_arm_m
         vx, vz, wp, wy = motion[0], motion[1], motion[2] * arm, motion[3] * arm
-        gp, gy = my / arm, mz / arm
+        g, ring, i = self._g_lp, self._ring, self._ring_i
+        if self._ring_filled:
+            keep, take = self._keep_spasm, 1.0 - self._keep_spasm
+            g[0] = keep * g[0] + take * fx
+            g[1] = keep * g[1] + take * fz
+            g[2] = keep * g[2] + take * my / arm
+            g[3] = keep * g[3] + take * mz / arm
+        else:
+            g[0], g[1], g[2], g[3] = fx, fz, my / arm, mz / arm
+            for row in ring:
+                row[:] = g
+            self._ring_filled = True
+        gx, gz, gp, gy = g
         speed = math.sqrt(vx * vx + vz * vz + wp * wp + wy * wy)
         if still or speed == 0.0:
-            opposing = math.sqrt(fx * fx + fz * fz + gp * gp + gy * gy)
+            # At rest: the load's change since the rest began (the relaxed leg's own load
+            # differs from the tare's away from the tare pose: the decline squat's far end
+            # holds 55 N of it, no effort and no spasm).
+            origin = self._rest_origin
+            if origin is None:
+                origin = self._rest_origin = [gx, gz, gp, gy]
+            dx, dz, dp, dy = gx - origin[0], gz - origin[1], gp - origin[2], gy - origin[3]
+            opposing = math.sqrt(dx * dx + dz * dz + dp * dp + dy * dy)
+            scale = 1.0 / opposing if opposing > 0.0 else 0.0
+            ux, uz, up, uy = dx * scale, dz * scale, dp * scale, dy * scale
         else:
-            opposing = -(fx * vx + fz * vz + gp * wp + gy * wy) / speed
-        ring, i = self._ring, self._ring_i
-        at_rest = still or speed == 0.0
-        restart = not self._ring_filled or at_rest is not self._ring_at_rest
-        if not restart:
-            keep = self._keep_spasm
-            opposing = keep * self._opposing_lp + (1.0 - keep) * opposing
-        self._opposing_lp = opposing
-        if restart:
-            # Starting, or switching between the norm (at rest) and the projection (moving):
-            # the two differ for a steady force (an assisting push's projection is negative,
-            # its norm positive), so the switch itself must not read as a rise.
-            ring[:] = [opposing] * len(ring)
-            self._ring_filled = True
-            self._ring_at_rest = at_rest
-        rate = (opposing - ring[i]) / (len(ring) * self._T)
-        ring[i] = opposing
+            self._rest_origin = None
+            ux, uz, up, uy = -vx / speed, -vz / speed, -wp / speed, -wy / speed
+            opposing = gx * ux + gz * uz + gp * up + gy * uy
+        old = ring[i]
+        rise = (gx - old[0]) * ux + (gz - old[1]) * uz + (gp - old[2]) * up + (gy - old[3]) * uy
+        rate = rise / (len(ring) * self._T)
+        old[0], old[1], old[2], old[3] = gx, gz, gp, gy
         self._ring_i = (i + 1) % len(ring)
         if (
             p.spasm_detection

@@ -15,7 +15,7 @@ from rehabpm.lazy import lazy_names
 if TYPE_CHECKING:
     from rehabpm.exercises.catalogue import EXERCISES, ExerciseError, ExercisePlan, plan_exercise
     from rehabpm.exercises.check import ExerciseCheck, check_exercise
-    from rehabpm.exercises.modes import Mode
+    from rehabpm.exercises.modes import DEFAULT_ROBOT, Mode
     from rehabpm.exercises.session import (
         ExerciseRun,
         prepare_exercise,
@@ -30,6 +30,7 @@ _HOMES = {
     "plan_exercise": "rehabpm.exercises.catalogue",
     "ExerciseCheck": "rehabpm.exercises.check",
     "check_exercise": "rehabpm.exercises.check",
+    "DEFAULT_ROBOT": "rehabpm.exercises.modes",
     "Mode": "rehabpm.exercises.modes",
     "ExerciseRun": "rehabpm.exercises.session",
     "prepare_exercise": "rehabpm.exercises.session",
@@ -37,6 +38,7 @@ _HOMES = {
     "run_exercise": "rehabpm.exercises.session",
 }
 __all__ = [
+    "DEFAULT_ROBOT",
     "EXERCISES",
     "ExerciseCheck",
     "ExerciseError",

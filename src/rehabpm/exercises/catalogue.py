@@ -34,9 +34,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from rehabpm.components.admittance import AdmittanceProperties
 from rehabpm.components.exercise_reference import exercise_duration_s
-from rehabpm.components.safety import SafetyProperties
-from rehabpm.exercises.feasibility import feasible_poses, knee_interval, largest_effort
+from rehabpm.exercises.feasibility import (
+    VoluntaryEffort,
+    feasible_poses,
+    knee_interval,
+    largest_effort,
+    voluntary_effort,
+)
 from rehabpm.exercises.modes import ACTIVE_SET, LIMITS, STIFF_SET, AdmittanceSet, Limits, Mode
 from rehabpm.patient.loop import LegModel
 
@@ -46,6 +52,7 @@ __all__ = [
     "ExerciseError",
     "ExercisePlan",
     "allowed_knee_range",
+    "box_grid",
     "effective_admittance",
     "plan_exercise",
 ]
@@ -188,8 +195,9 @@ def _knee_range(leg: LegModel, lo_deg, hi_deg, pitch: float, what: str):
     if lo_deg is None or hi_deg is None:
         try:
             lo, hi = knee_interval(
-                leg, lambda k: _leg_press_path(leg, k, k, pitch)[0], *SCAN_KNEE_DEG
-            )
+                leg, lambda k: _leg_press_path(leg, k, k, pitch)[0], *SCAN_KNEE_DEG,
+                voluntary=voluntary_effort(leg.patient),
+            )  # fmt: skip
         except ValueError as exc:
             raise ExerciseError(f"{what}: {exc}") from None
         if lo_deg is not None:
@@ -198,7 +206,8 @@ def _knee_range(leg: LegModel, lo_deg, hi_deg, pitch: float, what: str):
             hi = math.radians(hi_deg)
         notes.append(
             f"knee range {math.degrees(lo):.1f}-{math.degrees(hi):.1f} deg: the widest this "
-            "robot and patient allow (strokes, singularities, range of motion, brakes)"
+            "robot and patient allow (strokes, workspace, singularities, range of motion, "
+            "brakes, the patient's voluntary knee torque)"
         )
     else:
         lo, hi = math.radians(lo_deg), math.radians(hi_deg)
@@ -334,14 +343,90 @@ def _decline_eccentric_squat(p: DeclineEccentricSquat, leg: LegModel, mode: Mode
             tuple(notes + effort_notes))  # fmt: skip
 
 
+PITCH_LIMIT_RAD = 0.24
+"""The largest footplate pitch an exercise asks (the safety monitor's workspace: 0.25 rad)."""
+SHANK_AXIS_TOLERANCE_DEG = 2.0
+"""``knee_torque``'s sweep: the largest angle between the platform's yaw axis and the shank.
+The leg (hip flexion, knee flexion and rotation, ankle: no hip rotation or ab/adduction,
+no subtalar joint) follows a yaw only about the shank's axis; the rest of the turn loads
+the knee in ab/adduction through the strap. On the twin a 1 deg yaw about an axis 12 deg
+from the shank pulled 15 N m (the passive mode's limit); 2 deg off, a 4 deg sweep stays
+under it."""
+
+
+def _shank_pitch(leg: LegModel, pose: np.ndarray) -> float:
+    """The footplate pitch that puts the platform's yaw axis ``z_m`` (``Ry(pitch) e_z``)
+    along the shank (ankle to knee) with the ankle where ``pose`` has it."""
+    u = leg.shank_axis_f(pose)
+    return math.atan2(float(u[0]), float(u[2]))
+
+
+def _shank_aligned(leg: LegModel, knee: float, yaw: float) -> tuple[np.ndarray, float | None]:
+    """The pose at ``knee`` on the leg-press line with the footplate pitched (within the
+    workspace) towards the shank's axis, and the angle left between the two (rad);
+    ``(flat pose, None)`` when no pitch passes the static checks with the sweep (the
+    checks before motion then say why)."""
+    flat = _leg_press_path(leg, knee, knee, 0.0)[0]
+    aligned = _shank_pitch(leg, flat)
+    limit = min(max(aligned, -PITCH_LIMIT_RAD), PITCH_LIMIT_RAD)
+    # The pitch nearest the shank's that the robot can take with the sweep; none: flat
+    # (the checks then say why).
+    voluntary = voluntary_effort(leg.patient)
+    turn = np.array([0.0, 0.0, 0.0, yaw])
+    for candidate in np.linspace(limit, 0.0, 9):
+        pose = leg.pose_at_ankle(leg.ankle_f(flat), float(candidate))
+        if np.all(feasible_poses(leg, np.array([pose + turn, pose, pose - turn]),
+                                 voluntary=voluntary)):  # fmt: skip
+            return pose, abs(aligned - float(candidate))
+    return flat, None
+
+
 def _knee_torque(p: KneeTorque, leg: LegModel, mode: Mode):
-    knee, notes = _knee_hold(leg, p.knee_deg, 0.0, "knee_torque")
-    centre = _leg_press_path(leg, knee, knee, 0.0)[0]
     yaw = math.radians(p.rotation_deg)
+    if p.knee_deg is not None:
+        knee, notes = math.radians(p.knee_deg), []
+    else:
+        # The knee held where the yaw axis can lie closest to the shank (the sweep is a
+        # rotation about the shank's own axis there), within the feasible range.
+        lo, hi, _ = _knee_range(leg, None, None, 0.0, "knee_torque")
+        knees = np.linspace(lo, hi, max(2, round(math.degrees(hi - lo)) + 1))
+        misalignment = [_shank_aligned(leg, float(k), yaw)[1] for k in knees]
+        knee = float(knees[int(np.argmin([math.inf if m is None else m for m in misalignment]))])
+        notes = [
+            f"knee held at {math.degrees(knee):.1f} deg: where, in the feasible range, the "
+            "platform's yaw axis comes closest to the shank's"
+        ]
+    centre, off = _shank_aligned(leg, knee, yaw)
+    pitch = float(centre[2])
+    axis = np.array([math.sin(pitch), 0.0, math.cos(pitch)])  # z_m in {f}
+    target = np.concatenate([np.zeros(3), p.torque_nm * axis])
+    if off is not None:
+        notes.append(
+            f"footplate pitched {math.degrees(pitch):.1f} deg: the yaw axis "
+            f"{math.degrees(off):.1f} deg from the shank's"
+        )
+    if mode is Mode.ISOMETRIC:
+        # Isometric: the pose held (no yaw), the patient turns against it.
+        span = 2.0 * p.rotation_deg
+        duration = p.repetitions * (2.0 * span / p.speed_deg_s + 2.0 * p.pause_s)
+        program = {
+            "settle_s": p.settle_s, "repetitions": 1, "speed_per_s": 1.0,
+            "acceleration_per_s2": 4.0, "pause_s": 0.0, "end_hold_s": duration,
+        }  # fmt: skip
+        path = np.repeat(centre[None, :], 2, axis=0)
+        windows = np.array([[p.settle_s, p.settle_s + duration]])
+        return path, program, target, windows, tuple(notes)
+    if off is not None and off > math.radians(SHANK_AXIS_TOLERANCE_DEG):
+        raise ExerciseError(
+            f"knee_torque ({mode.value}): at knee {math.degrees(knee):.1f} deg the robot "
+            f"cannot turn the foot about the shank's axis: the platform's yaw axis stays "
+            f"{math.degrees(off):.1f} deg from it (at most {SHANK_AXIS_TOLERANCE_DEG} deg), "
+            "and the leg cannot follow the rest of the turn (no hip rotation or ab/adduction): "
+            "it would load the knee sideways"
+        )
     path = np.repeat(centre[None, :], PATH_SAMPLES, axis=0)
     path[:, 3] = centre[3] + np.linspace(-yaw, yaw, PATH_SAMPLES)
     program = _cpm_program(p, 2.0 * p.rotation_deg, mode)
-    target = np.array([0.0, 0.0, 0.0, 0.0, 0.0, p.torque_nm])
     notes.append("the knee's moment about the shank's axis comes from the platform's yaw")
     return path, program, target, np.zeros((0, 2)), tuple(notes)
 
@@ -379,40 +464,69 @@ EXERCISES: dict[str, Exercise] = {
 """Every exercise by name."""
 
 
-BOX_MARGINS = ((0.02, 0.05), (0.01, 0.02), (0.005, 0.01), (0.0, 0.0))
-"""Margins (m for x and z, rad for pitch and yaw) tried, widest first, around the path's
-bounding box for the admittance's pose box; the widest whose grid passes the static checks
-(singularities, brakes; the strokes the admittance itself keeps to, the range of motion the
-patient's safety) is taken."""
+HOLD_KNEE_BAND_DEG = 5.0
+"""Resistive mode of an exercise that holds the knee (the wall squat, the anteroposterior
+push): the patient may move the knee this far either way of the angle held, on the
+leg-press line (a narrower band where the robot or the patient's range needs it)."""
+SPEED_SHARE = 0.75
+"""Admittance modes: the damping on x and z is raised, where the patient's peak voluntary
+force needs it, so that this force moves the platform at most at this share of the
+admittance's speed limit (``max_velocity``): the limit then never cuts the configured law
+(the share leaves room for the leg's changing load on the way)."""
 
 
-def _pose_box(leg: LegModel, path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The admittance's pose box: the path's bounding box with the widest margin of
-    :data:`BOX_MARGINS` whose grid of poses (5 x 5 in x, z, at both ends of pitch and yaw)
-    passes :func:`~rehabpm.exercises.feasibility.feasible_poses`, within the safety box."""
-    defaults = SafetyProperties()
-    safe_lo, safe_hi = np.array(defaults.workspace_min), np.array(defaults.workspace_max)
-    for linear, angular in BOX_MARGINS:
-        margin = np.array([linear, linear, angular, angular])
-        lo = np.maximum(path.min(axis=0) - margin, safe_lo)
-        hi = np.minimum(path.max(axis=0) + margin, safe_hi)
-        grid = np.array([
-            [x, z, pitch, yaw]
-            for x in np.linspace(lo[0], hi[0], 5) for z in np.linspace(lo[1], hi[1], 5)
-            for pitch in {lo[2], hi[2]} for yaw in {lo[3], hi[3]}
-        ])  # fmt: skip
-        if np.all(feasible_poses(leg, grid, unreachable_ok=True, check_rom=False)):
-            return lo, hi
-    return _nonempty(path.min(axis=0), path.max(axis=0))
+def box_grid(box: tuple[np.ndarray, np.ndarray], n: int = 5) -> np.ndarray:
+    """``(m, 4)`` poses of the box: ``n x n`` in x and z, both ends of pitch and yaw (one
+    value where an axis is held)."""
+    lo, hi = box
+    return np.array([
+        [x, z, pitch, yaw]
+        for x in np.linspace(lo[0], hi[0], n) for z in np.linspace(lo[1], hi[1], n)
+        for pitch in sorted({lo[2], hi[2]}) for yaw in sorted({lo[3], hi[3]})
+    ])  # fmt: skip
 
 
-def _nonempty(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A box whose zero-width axes are given a width of 1e-9 (the admittance's bounds
-    must be ordered; the pose cannot move along them)."""
-    return lo - 5e-10 * (hi <= lo), hi + 5e-10 * (hi <= lo)
+def _range_box(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The admittance modes: the box the patient moves the robot in is the bounding
+    box of the path over the exercise's knee range, and no wider. On the leg-press line
+    (a ray from the hip, the footplate's pitch held) every pose of that box keeps the knee
+    inside the range: the hip-ankle distance grows towards one corner and falls towards
+    the other, which are the range's ends. Pitch and yaw are the path's (held where the
+    path holds them: the exercise prescribes the footplate)."""
+    return path.min(axis=0).copy(), path.max(axis=0).copy()
 
 
-def _admittance(mode: Mode, box: tuple[np.ndarray, np.ndarray]) -> dict:
+def _hold_band(leg: LegModel, path: np.ndarray) -> np.ndarray:
+    """Resistive mode of a hold: the leg-press path over the knee held plus or minus
+    :data:`HOLD_KNEE_BAND_DEG` (narrowed where a pose of it fails the static checks)."""
+    knee = float(leg.angles(path[0].tolist())[1])
+    pitch = float(path[0, 2])
+    voluntary = voluntary_effort(leg.patient)
+    for band_deg in (HOLD_KNEE_BAND_DEG, 0.6 * HOLD_KNEE_BAND_DEG, 0.2 * HOLD_KNEE_BAND_DEG):
+        band = math.radians(band_deg)
+        candidate = _leg_press_path(leg, knee - band, knee + band, pitch)
+        if np.all(feasible_poses(leg, candidate[:: PATH_SAMPLES // 10], voluntary=voluntary)):
+            return candidate
+    return path
+
+
+def _peak_axis_force(
+    leg: LegModel, box: tuple[np.ndarray, np.ndarray], voluntary: VoluntaryEffort
+) -> tuple[float, float]:
+    """The largest ``|Fx|`` and ``|Fz|`` (N) the patient's voluntary torque puts on the
+    footplate anywhere in the box (the admittance's x and z are driven by them)."""
+    fx = fz = 0.0
+    for pose in box_grid(box):
+        for torque in voluntary.torques_nm:
+            w = leg.effort_plate_load(pose, torque)
+            fx, fz = max(fx, abs(float(w[0]))), max(fz, abs(float(w[2])))
+    return fx, fz
+
+
+def _admittance(
+    mode: Mode, box: tuple[np.ndarray, np.ndarray], leg: LegModel, voluntary: VoluntaryEffort
+) -> tuple[dict, tuple[str, ...]]:
+    """The admittance's properties for ``mode`` and the notes on them."""
     chosen: AdmittanceSet = (
         STIFF_SET if mode in (Mode.RESISTIVE, Mode.ACTIVE_ASSISTED) else (ACTIVE_SET)
     )
@@ -420,15 +534,46 @@ def _admittance(mode: Mode, box: tuple[np.ndarray, np.ndarray]) -> dict:
         "mode": mode.value, **chosen.to_dict(),
         "pose_min": box[0].tolist(), "pose_max": box[1].tolist(),
     }  # fmt: skip
-    if mode is Mode.ACTIVE_ASSISTED:
-        # The assistance's gain scales with the set's damping (g = 3 D per second: stable
-        # with a margin, docs/interaction.md), not the active set's default.
-        settings["assist_gain"] = [3.0 * d for d in chosen.damping]
+    notes: list[str] = []
     if mode is Mode.RESISTIVE:
         # The resistance: the set's damping once more (twice in all), no extra spring.
         settings["resistive_damping"] = list(chosen.damping)
         settings["resistive_stiffness"] = [0.0, 0.0, 0.0, 0.0]
-    return settings
+    if mode in (Mode.ACTIVE, Mode.RESISTIVE, Mode.ACTIVE_ASSISTED):
+        defaults = AdmittanceProperties()
+        # The offset bounds never bind inside the box (the box is the limit).
+        settings["offset_min"] = [
+            min(o, lo - hi - 1e-3) for o, lo, hi in zip(defaults.offset_min, *box, strict=True)
+        ]
+        settings["offset_max"] = [
+            max(o, hi - lo + 1e-3) for o, lo, hi in zip(defaults.offset_max, *box, strict=True)
+        ]
+    if mode in (Mode.ACTIVE, Mode.RESISTIVE):
+        # A strong patient: more damping, so that the speed limit never cuts the law (with
+        # no spring, or the stiff set's overdamped one, the speed stays below F / D).
+        defaults = AdmittanceProperties()
+        for k, force in zip((0, 1), _peak_axis_force(leg, box, voluntary), strict=True):
+            extra = settings.get("resistive_damping", [0.0] * 4)[k]
+            damping = settings["damping"][k] + extra
+            needed = force / (SPEED_SHARE * defaults.max_velocity[k])
+            if needed > damping:
+                scale = needed / damping
+                settings["damping"][k] *= scale
+                if "resistive_damping" in settings:
+                    settings["resistive_damping"][k] *= scale
+                notes.append(
+                    f"damping on {'xz'[k]} raised to {needed:.0f} N s/m (the set's "
+                    f"{damping:.0f}): the patient's voluntary knee torque (extension "
+                    f"{voluntary.extension_nm:g} N m, flexion {voluntary.flexion_nm:g} N m: "
+                    f"{voluntary.source}) puts up to {force:.0f} N on it, which then moves the "
+                    f"platform at {SPEED_SHARE:.0%} of the admittance's speed limit "
+                    f"({defaults.max_velocity[k]} m/s)"
+                )
+    if mode is Mode.ACTIVE_ASSISTED:
+        # The assistance's gain scales with the set's damping (g = 3 D per second: stable
+        # with a margin, docs/interaction.md), not the active set's default.
+        settings["assist_gain"] = [3.0 * d for d in settings["damping"]]
+    return settings, tuple(notes)
 
 
 def effective_admittance(settings: dict) -> dict:
@@ -493,17 +638,18 @@ def plan_exercise(
         notes = (
             *notes,
             f"{chosen.value}: the reference holds the path's middle; the patient moves the "
-            "robot within the path's box",
+            "robot within the box of the exercise's knee range",
         )
-    box = (
-        _pose_box(leg, path)
-        if chosen not in (Mode.PASSIVE, Mode.ISOMETRIC)
-        else _nonempty(path.min(axis=0), path.max(axis=0))
-    )
+    voluntary = voluntary_effort(leg.patient)
+    if chosen is Mode.RESISTIVE and np.all(path.min(axis=0) == path.max(axis=0)):
+        box = _range_box(_hold_band(leg, path))  # a hold: a band of knee about it
+    else:
+        box = _range_box(path)
+    admittance, admittance_notes = _admittance(chosen, box, leg, voluntary)
     return ExercisePlan(
         name=name, mode=chosen, path=path, path_angles=angles, program=program,
         reference_path=reference_path, box=box,
-        admittance=_admittance(chosen, box), limits=LIMITS[chosen], target=target,
+        admittance=admittance, limits=LIMITS[chosen], target=target,
         target_windows_s=np.asarray(windows, dtype=float).reshape(-1, 2),
-        parameters=params.model_dump(), notes=notes,
+        parameters=params.model_dump(), notes=(*notes, *admittance_notes),
     )  # fmt: skip

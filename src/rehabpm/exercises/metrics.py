@@ -15,7 +15,10 @@
   effort along the target direction minus the target level (N or N m).
 - ``admittance_fit`` (modes with an admittance): ``M`` and ``D`` on x and z fitted by
   least squares to ``F = M a + D v`` (K = 0) or ``F - K e = M a + D v``, from
-  ``/wrench`` and ``/pose_reference`` (central differences).
+  ``/wrench`` and ``/pose_reference`` (central differences); given the admittance's box
+  (``pose_min``, ``pose_max``) and ``braking_distance``, only where the reference is
+  farther than the braking distance from every bound of the axes that move (the
+  braking zones, where the admittance slows the pose towards a bound, are not its law).
 """
 
 from __future__ import annotations
@@ -28,7 +31,13 @@ import numpy as np
 from rehabpm.exercises.modes import Mode
 from rehabpm.patient import LEG_JOINT_NAMES
 
-__all__ = ["MOVEMENT_BAND_S", "band_means", "exercise_metrics", "fit_admittance"]
+__all__ = [
+    "MOVEMENT_BAND_S",
+    "band_means",
+    "exercise_metrics",
+    "fit_admittance",
+    "outside_braking_zones",
+]
 
 MOVEMENT_BAND_S = 0.05
 """Means over 50 ms (a 20 Hz band): above the band of voluntary movement (below 10 Hz),
@@ -65,8 +74,13 @@ def fit_admittance(
     position: np.ndarray,
     stiffness: float = 0.0,
     origin: float | np.ndarray = 0.0,
+    *,
+    mask: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """``(M, D)`` fitted to ``F - K (x - origin) = M a + D v`` on one axis (central differences).
+
+    ``mask`` ``(n,)`` bool: fit only the samples where it and both neighbours are true
+    (the differences span them).
 
     Raises:
         ValueError: fewer than 10 samples, or a motion too small to fit.
@@ -81,10 +95,27 @@ def fit_admittance(
     a = ((x[2:] - x[1:-1]) / dt[1:] - (x[1:-1] - x[:-2]) / dt[:-1]) / (0.5 * (t[2:] - t[:-2]))
     rhs = f[1:-1] - stiffness * (x[1:-1] - (origin if np.ndim(origin) == 0 else origin[1:-1]))
     A = np.stack([a, v], axis=1)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        rows = m[1:-1] & m[:-2] & m[2:]
+        if rows.sum() < 10:
+            raise ValueError(f"fit_admittance: {int(rows.sum())} samples in the mask, need 10")
+        A, rhs = A[rows], rhs[rows]
     if np.linalg.matrix_rank(A) < 2 or float(np.ptp(x)) < 1e-6:
         raise ValueError("fit_admittance: the motion is too small to fit mass and damping")
     (m, d), *_ = np.linalg.lstsq(A, rhs, rcond=None)
     return float(m), float(d)
+
+
+def outside_braking_zones(pose: np.ndarray, pose_min, pose_max, braking_distance) -> np.ndarray:
+    """``(n,)`` bool: the poses ``(n, 4)`` farther than ``braking_distance`` (per axis) from
+    every bound of the box's axes that move (an axis whose bounds are equal is held)."""
+    pose = np.asarray(pose, dtype=float)
+    lo, hi = np.asarray(pose_min, dtype=float), np.asarray(pose_max, dtype=float)
+    d = np.asarray(braking_distance, dtype=float)
+    moving = hi > lo
+    far = (pose - lo > d) & (hi - pose > d)
+    return np.all(far[:, moving], axis=1)
 
 
 def exercise_metrics(
@@ -155,15 +186,26 @@ def exercise_metrics(
         pose = arrays["/pose_reference"]
         if pose.stamp_ns.size == wrench.stamp_ns.size:
             fits = {}
+            position = pose.fields["position"]
+            mask = None
+            if all(admittance.get(k) is not None for k in
+                   ("pose_min", "pose_max", "braking_distance")):  # fmt: skip
+                # /pose_reference's position is (x, 0, z); the box is (x, z, pitch, yaw).
+                xz = position[:, [0, 2]]
+                mask = outside_braking_zones(
+                    xz, admittance["pose_min"][:2], admittance["pose_max"][:2],
+                    admittance["braking_distance"][:2],
+                )  # fmt: skip
             for axis, (column, force_column) in {"x": (0, 0), "z": (2, 2)}.items():
                 k = 0 if axis == "x" else 1
                 try:
                     m, d = fit_admittance(
                         t,
                         F[:, force_column],
-                        pose.fields["position"][:, column],
+                        position[:, column],
                         stiffness=float(admittance["stiffness"][k]),
-                        origin=float(pose.fields["position"][0, column]),
+                        origin=float(position[0, column]),
+                        mask=mask,
                     )
                 except ValueError as exc:
                     fits[axis] = {"error": str(exc)}
@@ -172,6 +214,8 @@ def exercise_metrics(
                     "mass": m, "damping": d,
                     "damping_configured": float(admittance["damping"][k]),
                     "mass_configured": float(admittance["mass"][k]),
+                    "samples": int(t.size if mask is None else mask.sum()),
+                    "outside_braking_zones": mask is not None,
                 }  # fmt: skip
             out["admittance_fit"] = fits
     return out

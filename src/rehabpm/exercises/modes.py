@@ -12,7 +12,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-__all__ = ["ACTIVE_SET", "LIMITS", "STIFF_SET", "AdmittanceSet", "Limits", "Mode"]
+__all__ = [
+    "ACTIVE_SET",
+    "DEFAULT_ROBOT",
+    "LIMITS",
+    "STIFF_SET",
+    "AdmittanceSet",
+    "Limits",
+    "Mode",
+]
+
+DEFAULT_ROBOT = "upv_lab_config1"
+"""The robot an exercise runs on when none is named (``rehabpm exercise run``,
+:func:`~rehabpm.exercises.run_exercise`; the bundled programs name it too): the lab's
+configuration 1, on which every exercise runs in every mode with every bundled patient
+(``tests/test_exercises_matrix.py``). The paper's geometry refuses most exercises with a
+leg on it: its brakes and its limb 4 cannot take even a weak push (docs/interaction.md)."""
 
 
 class Mode(StrEnum):

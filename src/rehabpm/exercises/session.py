@@ -30,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from rehabpm.components.admittance import AdmittanceProperties, braking_distance
 from rehabpm.exercises.catalogue import ExercisePlan, effective_admittance, plan_exercise
 from rehabpm.exercises.check import ExerciseCheck, check_exercise
 from rehabpm.exercises.metrics import exercise_metrics
-from rehabpm.exercises.modes import Mode
+from rehabpm.exercises.modes import DEFAULT_ROBOT, Mode
 from rehabpm.paths import deployment_file
 from rehabpm.patient.loop import LegModel
 from rehabpm.patient.model import Patient
@@ -43,6 +44,7 @@ from rehabpm.twin import Twin
 
 __all__ = [
     "ExerciseRun",
+    "admittance_box",
     "exercise_properties",
     "prepare_exercise",
     "report_exercise",
@@ -67,7 +69,7 @@ def prepare_exercise(
     name: str,
     patient: Patient | str | Path,
     *,
-    robot: Robot | str | Path = "paper",
+    robot: Robot | str | Path = DEFAULT_ROBOT,
     mode: Mode | str | None = None,
     parameters: dict | None = None,
 ) -> tuple[LegModel, ExercisePlan, ExerciseCheck]:
@@ -86,8 +88,8 @@ def prepare_exercise(
     return leg, plan, check
 
 
-def exercise_properties(plan: ExercisePlan) -> dict[str, dict[str, Any]]:
-    """The deployment's component properties for ``plan``."""
+def exercise_properties(plan: ExercisePlan, leg: LegModel) -> dict[str, dict[str, Any]]:
+    """The deployment's component properties for ``plan`` with ``leg``'s patient."""
     start = plan.reference_path[0].tolist()
     return {
         "reference": {"path": plan.reference_path.tolist(), **plan.program},
@@ -99,16 +101,33 @@ def exercise_properties(plan: ExercisePlan) -> dict[str, dict[str, Any]]:
             "torque_limit_nm": plan.limits.torque_nm,
             # The patient's own effort is the exercise: no spasm or drift judged on it.
             "spasm_detection": plan.mode in (Mode.PASSIVE, Mode.ACTIVE_ASSISTED),
-            "drift_detection": plan.mode is Mode.PASSIVE,
+            # A patient whose file says they push (a [voluntary] profile) pushes at rest
+            # too, and a steady push at rest is what a drifting bias looks like.
+            "drift_detection": plan.mode is Mode.PASSIVE and leg.patient.voluntary is None,
         },
     }
+
+
+def admittance_box(settings: dict, period_s: float) -> dict:
+    """``{pose_min, pose_max, braking_distance}`` (per axis of ``(x, z, pitch, yaw)``, m and
+    rad): the box the admittance with properties ``settings`` keeps the pose in and how
+    near its bounds it may brake (:func:`~rehabpm.components.admittance.braking_distance`;
+    farther, its law holds)."""
+    props = AdmittanceProperties.model_validate(settings)
+    return {
+        "pose_min": list(props.pose_min), "pose_max": list(props.pose_max),
+        "braking_distance": [
+            braking_distance(v, a, period_s)
+            for v, a in zip(props.max_velocity, props.limit_deceleration, strict=True)
+        ],
+    }  # fmt: skip
 
 
 def run_exercise(
     name: str,
     patient: Patient | str | Path,
     *,
-    robot: Robot | str | Path = "paper",
+    robot: Robot | str | Path = DEFAULT_ROBOT,
     mode: Mode | str | None = None,
     parameters: dict | None = None,
     duration_s: float | None = None,
@@ -143,7 +162,7 @@ def run_exercise(
                     placement=leg.placement)  # fmt: skip
         twin.reset(plan.reference_path[0])
         hooks = replace(hooks, twin=twin)
-    merged = exercise_properties(plan)
+    merged = exercise_properties(plan, leg)
     for component, values in (properties or {}).items():
         merged[component] = {**merged.get(component, {}), **values}
     run = run_deployment(
@@ -162,6 +181,8 @@ def run_exercise(
         "seat": leg.describe_seat(),
         # What the admittance applies (in the resistive mode, the resistance included).
         "admittance": effective_admittance(plan.admittance),
+        # Where the patient may move the robot, and how near its bounds it may brake.
+        "admittance_box": admittance_box(merged["admittance"], run.summary.executor.period_s),
         "limits": plan.limits.to_dict(),
         "program": plan.program,
         "target": None if plan.target is None else plan.target.tolist(),
@@ -182,7 +203,8 @@ def run_exercise(
         arrays = read_arrays(out / "recording")
         metrics = exercise_metrics(
             arrays, target=plan.target, windows_s=plan.target_windows_s,
-            admittance={**plan.admittance, **effective_admittance(plan.admittance)},
+            admittance={**plan.admittance, **effective_admittance(plan.admittance),
+                        **experiment["admittance_box"]},
         )  # fmt: skip
         metrics["reversals"] = _reversals(run)
         metrics["safety_events"] = [e.code.name for e in run.summary.safety.events]
@@ -216,7 +238,8 @@ def report_exercise(folder: str | Path, out: str | Path | None = None) -> dict:
     metrics = exercise_metrics(
         arrays, target=None if target is None else np.asarray(target),
         windows_s=np.asarray(experiment.get("target_windows_s", []), dtype=float).reshape(-1, 2),
-        admittance={"mode": experiment["mode"], **experiment["admittance"]},
+        admittance={"mode": experiment["mode"], **experiment["admittance"],
+                    **experiment.get("admittance_box", {})},
     )  # fmt: skip
     previous = folder / "metrics.json"
     if previous.is_file():  # what only the run knew (its graph and its events)

@@ -54,6 +54,7 @@ __all__ = [
     "knee_load_one",
     "leg_angles",
     "leg_angles_one",
+    "leg_effort_plate_wrench",
     "leg_static_plate_wrench",
     "pose_for",
     "reachable_knee_range",
@@ -487,13 +488,7 @@ def leg_static_plate_wrench(
     planar part is exact; of the out-of-plane part (which the four joints
     cannot tell apart) the smallest wrench is taken.
     """
-    p = _poses(pose, "leg_static_plate_wrench")
-    if p.ndim != 1:
-        raise ValueError("leg_static_plate_wrench: one pose (4,) at a time")
-    leg = _leg(patient, seat, placement, robot)
-    x, z, th, ps = p.tolist()
-    angles = leg.angles(x, z, th, ps)
-    hip, knee, rot, dorsi = angles
+    leg, x, z, angles = _leg_at(patient, seat, placement, robot, pose, "leg_static_plate_wrench")
     # Passive torques of the relaxed leg at rest (no voluntary effort).
     tau_p = np.zeros(4)
     stops = patient.nonlinear_torques_one(list(angles), [0.0] * 4, 0.0, [0.0] * 4)
@@ -501,6 +496,44 @@ def leg_static_plate_wrench(
         tau_p[j] = -joint.stiffness_nm_per_rad * (angles[j] - joint.rest_angle_rad) + stops[j]
     if patient.voluntary is not None:  # nonlinear_torques_one included it: take it out
         tau_p[1] += patient.voluntary.torque_nm(0.0)
+    return _plate_wrench(leg, x, z, angles, tau_p, gravity=True)
+
+
+def leg_effort_plate_wrench(
+    patient: Patient,
+    seat: Seat,
+    placement: FootPlacement,
+    robot: Robot,
+    pose: object,
+    knee_extension_nm: float,
+) -> np.ndarray:
+    """The wrench ``(6,)`` a knee extension torque ``knee_extension_nm`` (N m; negative:
+    flexion) adds to the leg's load on the footplate at ``pose``, the other joints relaxed.
+
+    Quasi-static, as :func:`leg_static_plate_wrench` (``{f}``, moment about ``O_m``) with
+    only that torque to balance (no gravity, no passive torques): with the hip free, the
+    force is along the hip-ankle line, ``|F| = tau / d`` (``d`` the knee's distance from
+    that line), so it grows without bound as the knee straightens.
+    """
+    leg, x, z, angles = _leg_at(patient, seat, placement, robot, pose, "leg_effort_plate_wrench")
+    tau = np.zeros(4)
+    tau[1] = -float(knee_extension_nm)  # the joint's positive angle is flexion
+    return _plate_wrench(leg, x, z, angles, tau, gravity=False)
+
+
+def _leg_at(patient, seat, placement, robot, pose, what: str):
+    p = _poses(pose, what)
+    if p.ndim != 1:
+        raise ValueError(f"{what}: one pose (4,) at a time")
+    leg = _leg(patient, seat, placement, robot)
+    x, z, th, ps = p.tolist()
+    return leg, x, z, leg.angles(x, z, th, ps)
+
+
+def _plate_wrench(leg: _Leg, x: float, z: float, angles, tau_joints, *, gravity: bool):
+    """The leg's wrench on the plate that balances the joint torques ``tau_joints`` (and
+    gravity on the segments if ``gravity``) at the joint ``angles``: ``{f}``, about ``O_m``."""
+    hip, knee, rot, dorsi = angles
     # The leg chain's own geometry (module docstring: exact for yaw 0).
     alpha_t = hip - _HALF_PI + leg.recline
     alpha_s = alpha_t - knee
@@ -524,14 +557,14 @@ def leg_static_plate_wrench(
         (R_shank[:, 2], K, ("shank", "foot")),
         (R_shank @ -y, A, ("foot",)),
     )
-    gravity = np.array([0.0, 0.0, -GRAVITY_M_S2])
+    gravity_f = np.array([0.0, 0.0, -GRAVITY_M_S2 if gravity else 0.0])
     JT = np.zeros((4, 6))
     rhs = np.zeros(4)
     for j, (axis, point, bodies) in enumerate(joints):
-        tau_g = sum(axis @ np.cross(coms[n][0] - point, coms[n][1] * gravity) for n in bodies)
+        tau_g = sum(axis @ np.cross(coms[n][0] - point, coms[n][1] * gravity_f) for n in bodies)
         JT[j, :3] = np.cross(axis, A - point)
         JT[j, 3:] = axis
-        rhs[j] = -(tau_p[j] + tau_g)
+        rhs[j] = -(tau_joints[j] + tau_g)
     on_foot = np.linalg.lstsq(JT, rhs, rcond=None)[0]  # the plate on the foot, about A
     force = -on_foot[:3]
     origin = np.array([x, 0.0, z])

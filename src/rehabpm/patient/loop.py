@@ -23,6 +23,7 @@ from rehabpm.patient.leg import (
     FootPlacement,
     LegUnreachableError,
     Seat,
+    leg_effort_plate_wrench,
     leg_static_plate_wrench,
     scalar_maps,
 )
@@ -159,6 +160,16 @@ class LegModel:
         and ``O_m``, in ``{f}`` (:func:`rehabpm.statics.holding_forces`' ``load_f``)."""
         pose = np.asarray(pose, dtype=float)
         w = leg_static_plate_wrench(self.patient, self.seat, self.placement, self.robot, pose)
+        return np.concatenate([w, [pose[0], 0.0, pose[1]]])
+
+    def effort_plate_load(self, pose: object, knee_extension_nm: float) -> np.ndarray:
+        """``(9,)``: what a knee extension torque (N m; negative: flexion) adds to the leg's
+        wrench on the footplate (:func:`~rehabpm.patient.leg.leg_effort_plate_wrench`), and
+        ``O_m``, in ``{f}``: add it to :meth:`rest_plate_load`'s wrench."""
+        pose = np.asarray(pose, dtype=float)
+        w = leg_effort_plate_wrench(
+            self.patient, self.seat, self.placement, self.robot, pose, knee_extension_nm
+        )
         return np.concatenate([w, [pose[0], 0.0, pose[1]]])
 
     def describe_seat(self) -> dict:

@@ -153,6 +153,17 @@ class VoluntaryTorque:
     times_s: tuple[float, ...]
     torques_nm: tuple[float, ...]
 
+    @property
+    def extension_peak_nm(self) -> float:
+        """The largest knee extension torque of the profile, N m (0 if it never extends)."""
+        return max(0.0, *self.torques_nm)
+
+    @property
+    def flexion_peak_nm(self) -> float:
+        """The largest knee flexion torque of the profile, N m, positive (0 if it never
+        flexes)."""
+        return max(0.0, *(-t for t in self.torques_nm))
+
     def torque_nm(self, t_s: float) -> float:
         """The knee extension torque at ``t_s``, N m (plain float, no numpy: per physics step)."""
         times, torques = self.times_s, self.torques_nm

@@ -246,9 +246,11 @@ def _protective_case(
 # The cases
 # --------------------------------------------------------------------------- #
 
-PUSH_NM = [[0.0, 0.0], [3.0, 0.0], [5.0, 24.0], [8.0, 33.0], [9.0, 33.0], [10.0, 0.0]]
-"""The healthy adult's knee-extension push in the active mode: to the end of the path by
-5 s, then slowly harder against it (about 6.5 N per N m there) up to 33 N m, held 1 s."""
+PUSH_NM = [[0.0, 0.0], [3.0, 0.0], [5.0, 24.0], [8.0, 38.0], [9.0, 38.0], [10.0, 0.0]]
+"""The healthy adult's knee-extension push in the active mode: to the end of the knee range
+by 5 s, then slowly harder against it (about 5.4 N per N m at its 53 deg end) up to
+38 N m, held 1 s. (The pre-motion check takes 38 N m there: limb 4 needs about 560 N, under
+80 % of the monitor's 800 N.)"""
 
 
 def patient_force_limit(folder: Path) -> Outcome:
@@ -339,13 +341,23 @@ def spasm_compliant_stop(folder: Path) -> Outcome:
 FLEX_NM = [[0.0, 0.0], [3.0, 0.0], [4.0, -4.0]]
 """The post-surgery knee (0-60 deg) flexing with 4 N m from 4 s to the end."""
 ROM_TOLERANCE_DEG = 2.0
+WIDER_BOX_M = 0.02
+"""The injection: the admittance's box set this much wider in x and z than the exercise's
+knee range (which itself stops 6 deg inside the patient's range: the box alone would keep
+the knee from the limit)."""
 
 
 def range_of_motion(folder: Path) -> Outcome:
-    """Active mode; the post-surgery knee pushed into flexion: blocked at its 60 deg, the
+    """Active mode, the admittance's box set wider than the knee range (a setting wider
+    than the plan); the post-surgery knee pushed into flexion: blocked at its 60 deg, the
     true knee never beyond it by 2 deg; ``RANGE_OF_MOTION`` only beyond that tolerance."""
     patient = _patient_file(folder, "post_surgery_knee.toml", FLEX_NM)
-    result, probe, twin, arrays = _exercise(folder, patient, mode="active", duration_s=8.0)
+    _, plan, _ = prepare_exercise(EXERCISE, patient, robot=ROBOT, mode="active")
+    wider = np.array([WIDER_BOX_M, WIDER_BOX_M, 0.0, 0.0])
+    box = {"pose_min": (plan.box[0] - wider).tolist(), "pose_max": (plan.box[1] + wider).tolist()}
+    result, probe, twin, arrays = _exercise(
+        folder, patient, mode="active", duration_s=8.0, properties={"admittance": box}
+    )
     limit_deg = math.degrees(float(result.leg.patient.range_of_motion.max_rad[1]))
     out = _run_outcome(result, probe, twin, since_s=FLEX_NM[1][0])
     _common(out, result, arrays, folder)
