@@ -36,6 +36,12 @@ from rehabpm.hardware.canopen.statemachine import (
 
 NODE_IDS = (1, 2, 3, 4)
 SYNC_PERIOD_S = 0.002
+"""A 500 Hz loop's period: the slack a lost heartbeat's brake may take past the consumer
+time (the one timed assertion)."""
+SYNC_WAIT_S = 1.0
+"""How long the backend's read waits for the drives' TPDOs after its SYNC (its
+``sync_period_s``). The drives answer within a few ms; this bounds a hang only: with
+the 2 ms it was, a loaded machine's read found no TPDO yet and returned the old counts."""
 HEARTBEAT_S = 0.01
 CONSUMER_TIMEOUT_S = 0.05
 COUNTS_PER_RAD = 4096 / (2 * np.pi)
@@ -117,7 +123,7 @@ def bench() -> Iterator[Bench]:
     backend = CanopenDrives(
         NODE_IDS,
         network=controller_net,
-        sync_period_s=SYNC_PERIOD_S,
+        sync_period_s=SYNC_WAIT_S,
         heartbeat_s=HEARTBEAT_S,
         consumer_timeout_s=CONSUMER_TIMEOUT_S,
     )

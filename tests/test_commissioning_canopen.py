@@ -4,6 +4,11 @@ The drives are the twin's motors behind ``twin.canopen_bench``; homing reads eac
 drive's touch probe (the index pulse) by SDO through the backend's encoder adapter,
 and the watchdog step stops the controller's heartbeat. Wall clock: the drives judge
 the heartbeat and the backend waits for their PDOs in real time.
+
+Timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the watchdog's promise:
+the drives quick-stop within their consumer time (0.5 s) of the heartbeat's cut, the
+last heartbeat up to one period (0.1 s) before it: the test allows 0.39-0.55 s, measured
+here 0.437-0.446 s with every core busy at nice 19.
 """
 
 from __future__ import annotations
@@ -50,6 +55,8 @@ def test_the_watchdog_step_quick_stops_every_drive_within_its_heartbeat_timeout(
     assert "quick-stopped" in result.detail
     # The consumer time runs from the last heartbeat received, up to one heartbeat period
     # (0.1 s, the [hardware] default) before it stopped; then the cycle that noticed it.
+    print(f"watchdog step: quick stop {result.data['cut_after_s']:.3f} s after the cut "
+          f"(consumer time {timeout} s)")  # fmt: skip
     assert timeout - 0.1 - 0.01 < result.data["cut_after_s"] <= timeout + 0.05
     assert_safe(twin)
 
