@@ -8,6 +8,7 @@ case's patient trace (the measured wrench, the admittance's ``compliant``, the
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -16,6 +17,9 @@ import pytest
 from rehabpm.components.patient_safety import PatientSafety
 from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode
 from rehabpm.experiments.faults import CASES, run_campaign, run_case
+from rehabpm.patient.loop import LegModel
+from rehabpm.patient.model import Patient
+from rehabpm.recording.reader import read_bag
 from rehabpm.robot import Robot
 from rehabpm.rt import Clock, OutputPort, PortSpec
 from rehabpm.rt.ports import LatestConnection
@@ -23,7 +27,8 @@ from rehabpm.rt.ports import LatestConnection
 PATIENT_CASES = [
     "patient_force_limit", "reverse_on_load", "spasm_compliant_stop", "range_of_motion",
     "patient_stop_button", "force_sensor_silent", "force_sensor_saturated",
-    "force_sensor_frozen", "force_sensor_drift",
+    "force_sensor_frozen", "reference_unreachable", "leg_unreachable", "pose_estimate_lost",
+    "force_sensor_drift",
 ]  # fmt: skip
 FAST = [c.id for c in CASES if c.id in PATIENT_CASES and c.fast]
 
@@ -58,7 +63,8 @@ def test_every_patient_case_is_in_the_table_and_the_fast_ones_pass(patient_campa
     assert set(FAST) == {
         "patient_force_limit", "reverse_on_load", "spasm_compliant_stop", "range_of_motion",
         "patient_stop_button", "force_sensor_silent", "force_sensor_saturated",
-        "force_sensor_frozen",
+        "force_sensor_frozen", "reference_unreachable", "leg_unreachable",
+        "pose_estimate_lost",
     }  # fmt: skip
     failed = {i: e["measured"] for i, e in entries.items() if not e["passed"]}
     assert not failed, failed
@@ -221,3 +227,76 @@ def test_a_steady_assisting_push_is_no_spasm_when_the_platform_comes_to_rest():
         if k == 3050:
             assert safety.output("compliant").value[0] == 1.0
     assert FaultCode.SPASM in safety.fault_messages
+
+
+# -- no exercise ends in a component's exception (issue 25) ------------------------ #
+
+
+def _run_files(out, entry):
+    """The case's run folder: its summary.json and its recording's safety events."""
+    run = out / entry["id"] / "run"
+    summary = json.loads((run / "summary.json").read_text())
+    recorded = [json.loads(message.data)["code"]
+                for topic, _, message in read_bag(run / "recording")
+                if topic == "/safety/events"]  # fmt: skip
+    return summary, recorded
+
+
+def test_a_reference_the_ik_refuses_is_a_protective_stop_not_an_exception(patient_campaign):
+    entries, out = patient_campaign
+    entry = entries["reference_unreachable"]
+    (t_event, code, reaction), *rest = _events(entry)
+    assert (code, reaction) == (FaultCode.REFERENCE_UNREACHABLE, Reaction.PROTECTIVE)
+    assert not rest
+    # The nominal reference leaves the reach at unreachable_from_s (the case computes it
+    # from the reference's own generator and the batch IK, not from the loop).
+    assert 0.0 <= t_event - entry["measured"]["unreachable_from_s"] <= 0.002
+    assert "SPHERICAL_LIMIT" in entry["measured"]["message"]
+    _held_still_with_power(out, entry, t_event + 0.01, 1e-3)
+    summary, recorded = _run_files(out, entry)
+    assert summary["status"] == "completed" and summary["fault_component"] is None
+    assert set(summary["component_states"].values()) == {"Stopped"}
+    assert recorded == ["REFERENCE_UNREACHABLE"]
+
+
+def test_a_leg_pushed_out_of_reach_is_named_and_no_component_raises(patient_campaign):
+    # The issue's run ended in "knee: LegUnreachableError" (run status "fault").
+    entries, out = patient_campaign
+    entry = entries["leg_unreachable"]
+    events = _events(entry)
+    codes = [c for _, c, _ in events]
+    assert codes[0] is FaultCode.PATIENT_STOP and FaultCode.LEG_UNREACHABLE in codes
+    t_lost = next(t for t, c, _ in events if c is FaultCode.LEG_UNREACHABLE)
+    summary, recorded = _run_files(out, entry)
+    assert summary["status"] == "completed" and summary["fault_component"] is None
+    assert "Exception" not in summary["component_states"].values()
+    assert "LEG_UNREACHABLE" in [e["code"] for e in summary["safety"]["events"]]
+    assert "LEG_UNREACHABLE" in recorded
+    # The measured pose at the event is out of the leg model's reach (checked here with
+    # the leg model itself), and the true knee was pushed straight.
+    data = _trace(out, entry)
+    k = int(np.searchsorted(data["time_s"], t_lost))
+    leg = LegModel.default(Patient.load(out / entry["id"] / "patient_healthy_adult.toml"),
+                           Robot.load("upv_lab_config1"))  # fmt: skip
+    with pytest.raises(ValueError, match="from the hip"):
+        leg.angles(data["pose"][k].tolist())
+    assert math.degrees(float(data["leg_angles_true"][:, 1].min())) < 5.0
+    assert entry["final_brakes_engaged"] and max(map(abs, entry["final_dac_volts"])) == 0.0
+
+
+def test_a_pose_estimate_that_cannot_converge_is_named_and_stops(patient_campaign):
+    entries, out = patient_campaign
+    entry = entries["pose_estimate_lost"]
+    at = entry["injected_at_s"]
+    seen = {c: t for t, c, _ in reversed(_events(entry))}
+    assert 0.0 <= seen[FaultCode.ESTIMATE_NOT_FINITE] - at <= 0.002
+    assert 0.0 <= seen[FaultCode.ENCODER_JUMP] - at <= 0.002
+    assert "did not converge" in entry["measured"]["message"]
+    summary, recorded = _run_files(out, entry)
+    assert summary["status"] == "completed" and summary["fault_component"] is None
+    assert {"ENCODER_JUMP", "ESTIMATE_NOT_FINITE"} <= set(recorded)
+    data = np.load(out / entry["trace"])
+    t, q = data["time_s"], data["q_true_m"]
+    k = int(np.searchsorted(t, seen[FaultCode.ESTIMATE_NOT_FINITE]))
+    assert float(np.max(np.abs(q[k:] - q[k]))) <= 0.005
+    assert data["braked"][k + 2 :].all() and not data["powered"][k + 2 :].any()

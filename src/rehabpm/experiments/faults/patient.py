@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rehabpm.components.exercise_reference import ExerciseReference
 from rehabpm.components.safety_events import FaultCode, Reaction, SafetyMode
 from rehabpm.exercises import prepare_exercise, run_exercise
 from rehabpm.experiments.faults.harness import (
@@ -28,12 +29,14 @@ from rehabpm.experiments.faults.harness import (
     Action,
     Outcome,
     Probe,
+    at_zero,
     ended_in,
     event_lines,
     final_state,
     first_event,
     injected_outcome,
 )
+from rehabpm.kinematics import Status, inverse
 from rehabpm.paths import PATIENTS
 from rehabpm.run import RunHooks
 from rehabpm.twin import Twin
@@ -45,9 +48,12 @@ __all__ = [
     "ROBOT",
     "PatientTrace",
     "force_sensor",
+    "leg_unreachable",
     "patient_force_limit",
     "patient_stop_button",
+    "pose_estimate_lost",
     "range_of_motion",
+    "reference_unreachable",
     "reverse_on_load",
     "spasm_compliant_stop",
 ]
@@ -431,3 +437,144 @@ def force_sensor(
         return out
 
     return run
+
+
+# --------------------------------------------------------------------------- #
+# No exercise ends in a component's exception (issue 25)
+# --------------------------------------------------------------------------- #
+
+
+def _no_component_exception(result) -> bool:
+    """The run ended without a component's exception: its status is not a fault, no
+    component is named, and none is left in ``Exception``."""
+    summary = result.run.summary
+    states = [c.state.value for c in result.run.graph.order] if result.run.graph else []
+    return (
+        summary.status.value != "fault"
+        and summary.fault_component is None
+        and ("Exception" not in states)
+    )
+
+
+BEYOND_THE_CONES = (-0.06, 0.668, 0.2, 0.0)
+"""A pose inside the safety monitor's workspace box that the lab's configuration cannot
+take: its spherical joints pass their cones (the strokes keep 9.9 mm on the way there)."""
+
+
+def reference_unreachable(folder: Path) -> Outcome:
+    """Passive exercise; the reference's path set (the injection: a configuration) from the
+    start to :data:`BEYOND_THE_CONES`: the inverse kinematics refuses the first pose it
+    cannot solve, ``REFERENCE_UNREACHABLE`` (protective) in the same cycle, a hold with
+    power and still, no component's exception."""
+    patient = PATIENTS / "healthy_adult.toml"
+    _, plan, _ = prepare_exercise(EXERCISE, patient, robot=ROBOT, mode="passive")
+    start = plan.reference_path[0].tolist()
+    reference = {"path": [start, list(BEYOND_THE_CONES)], "warmup_repetitions": 0,
+                 "speed_per_s": 0.4, "acceleration_per_s2": 1.0}  # fmt: skip
+    result, probe, twin, arrays = _exercise(
+        folder, patient, mode="passive", duration_s=6.0, properties={"reference": reference}
+    )
+    # When the reference first left the robot's reach (the nominal reference at 1 ms).
+    properties = {**plan.program, **reference}
+    times, poses = ExerciseReference.sample_nominal(properties, 1e-3)
+    unreachable = np.asarray(inverse(result.leg.robot.geometry, poses).status) != Status.OK
+    at = float(times[int(np.argmax(unreachable))]) if unreachable.any() else None
+    out = injected_outcome(
+        result.run, probe, twin, injected_at=0.0 if at is None else at,
+        expect={FaultCode.REFERENCE_UNREACHABLE}, reaction_ok=PROTECTIVE,
+        max_detect_s=0.002, max_overshoot_m=0.001, brakes_on=False,
+    )  # fmt: skip
+    _common(out, result, arrays, folder)
+    event = first_event(result.run.summary.safety.events, {FaultCode.REFERENCE_UNREACHABLE})
+    out.measured.update(
+        unreachable_from_s=at, no_component_exception=_no_component_exception(result),
+        message=None if event is None else event.message,
+    )  # fmt: skip
+    out.limits.update(final_mode=SafetyMode.PROTECTIVE_STOP.name, no_component_exception=True)
+    out.passed = bool(
+        out.passed and at is not None and out.measured["no_component_exception"]
+        and event is not None and "SPHERICAL_LIMIT" in event.message
+        and ended_in(out, SafetyMode.PROTECTIVE_STOP)
+    )  # fmt: skip
+    return out
+
+
+THROUGH_THE_BRAKES_NM = [[0.0, 0.0], [3.0, 0.0], [4.0, 20.0]]
+"""The healthy adult pushing the knee into extension with 20 N m from 4 s to the end."""
+PATIENT_STOP_AT_S = 4.5
+
+
+def leg_unreachable(folder: Path) -> Outcome:
+    """Active exercise with every brake worn to nothing (from 0.5 s); the pushing patient
+    presses their stop button at 4.5 s: the controlled stop ends with brakes that hold
+    nothing, the push and the platform's weight move it until the leg model cannot reach
+    it (the issue's run: there the knee-load estimate raised ``LegUnreachableError``):
+    ``LEG_UNREACHABLE``, named in the events, the summary and the recording, and no
+    component's exception."""
+    patient = _patient_file(folder, "healthy_adult.toml", THROUGH_THE_BRAKES_NM)
+
+    def worn(t: Twin, p: Probe) -> None:
+        for axis in range(4):
+            t.faults.weaken_brake(axis, 0.0)
+
+    result, probe, twin, arrays = _exercise(
+        folder, patient, mode="active", duration_s=7.0,
+        injections=[(0.5, worn), (PATIENT_STOP_AT_S, lambda t, p: t.press_patient_stop())],
+    )  # fmt: skip
+    events = result.run.summary.safety.events
+    stop = first_event(events, {FaultCode.PATIENT_STOP})
+    lost = first_event(events, {FaultCode.LEG_UNREACHABLE})
+    out = _run_outcome(result, probe, twin, since_s=PATIENT_STOP_AT_S)
+    _common(out, result, arrays, folder)
+    out.detected_after_s = None if lost is None else lost.time_s - PATIENT_STOP_AT_S
+    out.measured.update(
+        no_component_exception=_no_component_exception(result),
+        leg_unreachable_at_s=None if lost is None else lost.time_s,
+        message=None if lost is None else lost.message,
+    )  # fmt: skip
+    out.limits = {
+        "codes": [FaultCode.PATIENT_STOP.name, FaultCode.LEG_UNREACHABLE.name],
+        "no_component_exception": True, "final_mode": SafetyMode.STOPPED.name,
+    }  # fmt: skip
+    out.passed = bool(
+        stop is not None and stop.reaction is Reaction.CONTROLLED
+        and lost is not None and lost.time_s > stop.time_s
+        and "does not fit the leg" in lost.message
+        and out.measured["no_component_exception"]
+        and ended_in(out, SafetyMode.STOPPED) and out.final_brakes_engaged
+        and at_zero(out.final_dac_volts)
+    )  # fmt: skip
+    return out
+
+
+COUNTS_LOST = -15000
+"""Limb 1's counter loses 300 mm of counts (20 um each): no assembly of the mechanism has
+those joints, so the pose estimate cannot converge."""
+
+
+def pose_estimate_lost(folder: Path) -> Outcome:
+    """Passive exercise; limb 1's counter jumps by :data:`COUNTS_LOST` at 4 s: the safety
+    monitor's ``ENCODER_JUMP`` (category 0) and, in the same cycle, the pose estimate's
+    ``ESTIMATE_NOT_FINITE``; no component's exception, brakes on, 0 V."""
+    result, probe, twin, arrays = _exercise(
+        folder, PATIENTS / "healthy_adult.toml", mode="passive", duration_s=5.0,
+        injections=[(INJECT_AT_S, lambda t, p: t.faults.encoder_jump(0, COUNTS_LOST))],
+    )  # fmt: skip
+    out = injected_outcome(
+        result.run, probe, twin, injected_at=INJECT_AT_S,
+        expect={FaultCode.ESTIMATE_NOT_FINITE}, reaction_ok={Reaction.IMMEDIATE},
+        max_detect_s=0.002, max_overshoot_m=0.005,
+        all_of={FaultCode.ENCODER_JUMP, FaultCode.ESTIMATE_NOT_FINITE},
+    )  # fmt: skip
+    _common(out, result, arrays, folder)
+    event = first_event(result.run.summary.safety.events, {FaultCode.ESTIMATE_NOT_FINITE})
+    out.measured.update(
+        no_component_exception=_no_component_exception(result),
+        message=None if event is None else event.message,
+    )  # fmt: skip
+    out.limits.update(final_mode=SafetyMode.STOPPED.name, no_component_exception=True)
+    out.passed = bool(
+        out.passed and out.measured["no_component_exception"]
+        and "did not converge" in event.message and ended_in(out, SafetyMode.STOPPED)
+    )  # fmt: skip
+    return out

@@ -410,6 +410,28 @@ CASES: list[Case] = [
         patient.force_sensor(lambda t: t.faults.ft_frozen(), max_detect_s=0.112),
     ),
     Case(
+        "reference_unreachable",
+        "passive exercise: the reference's path set to a pose past the spherical joints' cones",
+        "REFERENCE_UNREACHABLE (protective) in the cycle the reference leaves the reach, the "
+        "IK's reason in the event, held with power and still (< 1 mm), no component's exception",
+        patient.reference_unreachable,
+    ),
+    Case(
+        "leg_unreachable",
+        "active exercise, every brake worn to nothing; the pushing patient (20 N m) presses "
+        "their stop button: the platform is pushed and falls until the leg cannot reach it",
+        "PATIENT_STOP (category 1), then LEG_UNREACHABLE named with the pose; the run "
+        "completes with no component's exception, brakes on, 0 V",
+        patient.leg_unreachable,
+    ),
+    Case(
+        "pose_estimate_lost",
+        "limb 1's counter loses 300 mm during a passive exercise (no pose has those joints)",
+        "ENCODER_JUMP (category 0) and the pose estimate's ESTIMATE_NOT_FINITE within 2 ms, "
+        "no component's exception, joints <= 5 mm, brakes on, 0 V",
+        patient.pose_estimate_lost,
+    ),
+    Case(
         "force_sensor_drift",
         "the force sensor's bias drifts by 2 N/s per axis while the leg rests",
         "FORCE_SENSOR within 5 s of the drift's start, category 1, brakes on, 0 V",
