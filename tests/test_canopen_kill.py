@@ -9,7 +9,7 @@ Times are ``CLOCK_MONOTONIC``, the same in every process.
 
 Timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the drives' safety
 promise: each brake within the consumer time (0.1 s) + 20 ms of the kill; measured here
-0.088-0.096 s, idle or with every core busy at nice 19 (the last heartbeat leaves up to
+0.083-0.096 s, idle or with every core busy at nice 19 (the last heartbeat leaves up to
 20 ms before the kill). Everything else waits for what it looks at.
 """
 

@@ -13,11 +13,11 @@ and a live feed over > 5 s while "running") has the run's 8 s of wall clock for 
 
 Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console's
 promises, with what was measured here while other engineers loaded the machine (load
-average 5-8 on its 2 cores): the API's median latency during a run (< 0.5 s; 12.8 ms),
-the live feed's rate (>= 25 messages/s; 40.1), the console's largest heartbeat gap
-(< 0.4 s; 0.105 s), the stop's latency to the loop (< 50 ms; 14.5 ms, and 68 ms once
-while a browser test ran beside it) and OPERATOR_LOST 0.3-0.75 s after the console is
-killed (0.409 s).
+average 1-8 on its 2 cores): the API's median latency during a run (< 0.5 s; 9.8-12.8
+ms), the live feed's rate (>= 25 messages/s; 40.0-40.1), the console's largest heartbeat
+gap (< 0.4 s; 0.105-0.109 s), the stop's latency to the loop (< 50 ms; 5.6-14.5 ms, and
+68 ms once while a browser test ran beside it) and OPERATOR_LOST 0.3-0.75 s after the
+console is killed (0.401-0.409 s).
 """
 
 from __future__ import annotations

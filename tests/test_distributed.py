@@ -12,12 +12,13 @@ wall-clock time after the dir appeared (the loop started cycling some 2 s after 
 here: the old 2 s wait stalled the reference about when the loop started). Its stall of
 the reference (0.05 s) is short of the age limit by 0.25 s (a copy of the deployment
 with a 0.3 s age), so the stall is a hold and only the kill is a stop; the hold is
-measured in the loop's trace (held 0.027-0.032 s here, idle or with every core busy).
+measured in the loop's trace (held 0.025-0.032 s here, idle or with every core busy).
 
 Still sensitive to load (why the module runs alone, ``WALL_CLOCK_MODULES``): the
 replay is exact only where each sample arrived within the 30 ms playout delay; a late
-one is held, and the test allows 1 % of the cycles held. Measured here: 1 held of
-17 981 idle, 1-3 with every core busy at nice 19 (the limit is 180).
+one is held, and the test allows 1 % of the cycles held. Measured here: 1-5 held of
+17 981-17 985 (other engineers' load and with every core busy at nice 19 alike; the
+limit is 180).
 """
 
 from __future__ import annotations

@@ -12,10 +12,11 @@ Timed (why the module runs alone, ``WALL_CLOCK_MODULES``): the fake must answer 
 the driver's 25 ms silence timeout (else a FORCE_SENSOR stop), and a poll is answered
 before the next one (5 ms later) only when the fake gets the CPU in time (two requests
 taken together get one answer). The test asks >= 80 % of the 2000 polls answered, and
-every record the fake sent received (the loopback loses none). Measured as a thread:
-1732 and 1775 answered while other engineers loaded this 2-core machine (load average
-7-8); at load average 9-10 of their normal-priority work the fake, thread or process,
-missed the 25 ms in every run (5 of 5): no margin survives that, on 2 cores.
+every record the fake sent received (the loopback loses none). Measured: as a process,
+1784 answered (89 %) in a make test run while other engineers loaded this 2-core machine
+(load average 1-5); as a thread, 1732 and 1775 at load average 7-8. At load average 9-10
+of their normal-priority work the fake, thread or process, missed the 25 ms in every run
+(5 of 5): no margin survives that, on 2 cores.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ executor's clock (``time_base = "simulated"``); the second-process and the real-
 runs use the wall clock (``time.monotonic()``) as the console does.
 
 Timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the link's promises: the
-console's stop reaches the safety layer within 50 ms (measured 0.6-0.7 ms in real time,
+console's stop reaches the safety layer within 50 ms (measured 0.4-0.7 ms in real time,
 idle or with every core busy at nice 19), and a killed console is OPERATOR_LOST 0.40-
 0.55 s after the kill (the 0.5 s heartbeat timeout, the last heartbeat up to 20 ms
 before; measured 485-493 ms). What a test looks at in a run (the console's rows, its
