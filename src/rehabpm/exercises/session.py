@@ -10,14 +10,15 @@ with the plan's properties, and writes into ``out_dir``:
   ``/patient/joint_states``, ``/patient/knee_load`` (and the twin's truth
   of the leg, ``/twin/patient/...``);
 - ``experiment.json``: every parameter used (the exercise's, the mode, the
-  admittance's ``{mass, damping, stiffness}``, the ``limits: {force_n,
-  torque_nm}``, the patient's code, the seat and the foot's placement, the
-  checks' numbers, the software version);
+  admittance's ``{mass, damping, stiffness}`` and its ``admittance_box``
+  (:func:`admittance_box`), the ``limits: {force_n, torque_nm}``, the patient's code,
+  the seat and the foot's placement, the checks' numbers, the software version);
 - ``metrics.json`` (:mod:`.metrics`), ``summary.json`` and the run's other
   files; ``report.html`` with figures (knee angle, interaction force, knee load).
 
 The twin starts at rest at the exercise's first pose (the therapist puts
 the platform there before strapping the foot; the counters are zeroed there).
+The robot, when none is named, is :data:`~rehabpm.exercises.modes.DEFAULT_ROBOT`.
 """
 
 from __future__ import annotations
