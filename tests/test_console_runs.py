@@ -294,8 +294,9 @@ def test_a_killed_runner_leaves_no_shared_memory_and_its_session_aborted(console
 
 def test_the_range_of_motion_is_calibrated_and_accepted_from_the_console(console):
     _, db, http = console
+    # A healthy knee: the robot takes a post-surgery leg (0-60 deg) only through 51-54 deg.
     assert http.post("/api/patients", json={"code": "P-0003", "consent": True,
-                                            "base": "post_surgery_knee"}).is_success  # fmt: skip
+                                            "base": "healthy_adult"}).is_success  # fmt: skip
     started = http.post("/api/patients/P-0003/calibrate")
     assert started.status_code == 202 and started.json()["kind"] == "calibration"
     busy = http.post("/api/sessions", json={"patient": "P-0001", "program": PROGRAM})

@@ -61,10 +61,12 @@ def test_the_therapists_hands_move_the_knee_both_ways_and_the_extremes_match_the
     assert (knee.min(), knee.max()) == (lo, hi)
     assert np.abs(true_knee.min() - lo) < TRUTH_TOLERANCE_DEG
     assert np.abs(true_knee.max() - hi) < TRUTH_TOLERANCE_DEG
-    # It flexed while the profile flexed (negative extension torque), then extended.
+    # It flexed while the profile flexed (negative extension torque), then extended. The
+    # 10 N m takes the knee to the admittance box's flexed end (the exercise's knee range)
+    # before the profile lets go, so the maximum comes while flexing, not at its end.
     t = (estimate.stamp_ns - estimate.stamp_ns[0]) * 1e-9
-    flexing_ends = THERAPIST_PROFILE.times_s[4]
-    assert t[np.argmax(knee)] == pytest.approx(flexing_ends, abs=0.6)
+    flexing_starts, flexing_ends = THERAPIST_PROFILE.times_s[2], THERAPIST_PROFILE.times_s[4]
+    assert flexing_starts < t[np.argmax(knee)] < flexing_ends + 0.6
     assert t[np.argmin(knee)] > THERAPIST_PROFILE.times_s[7]
     assert t[-1] == pytest.approx(9.5, abs=0.05)
 

@@ -141,11 +141,12 @@ def test_prescribed_knee_angles_are_kept_inside_the_patients_range(tmp_path):
     db = open_database(tmp_path / "clinic.db")
     add_patient(db, "P-0102", base="post_surgery_knee", consent=True, by="ana")  # knee 0-60
     add_program(db, _program({"exercise": "knee_flexion_extension",
-                              "parameters": {"knee_min_deg": 50.0, "knee_max_deg": 80.0}}),
+                              "parameters": {"knee_min_deg": 52.0, "knee_max_deg": 80.0}}),
                 by="ana")  # fmt: skip
     [planned] = planned_exercises(db, "test_program", "P-0102")
     assert planned.parameters["knee_max_deg"] == pytest.approx(60.0 - ROM_MARGIN_DEG)
-    assert planned.parameters["knee_min_deg"] == 50.0
+    # 52 deg, not lower: the robot takes this leg no lower than 51 deg with 5 mm of stroke.
+    assert planned.parameters["knee_min_deg"] == 52.0
     assert "inside the patient's knee range 0.0-60.0 deg" in planned.notes[0]
     prepare_exercise(planned.exercise, patient_model(db, "P-0102"), robot=ROBOT,
                      mode=planned.mode, parameters=planned.parameters)  # fmt: skip
