@@ -12,9 +12,10 @@ Timed (why the module runs alone, ``WALL_CLOCK_MODULES``): the fake must answer 
 the driver's 25 ms silence timeout (else a FORCE_SENSOR stop), and a poll is answered
 before the next one (5 ms later) only when the fake gets the CPU in time (two requests
 taken together get one answer). The test asks >= 80 % of the 2000 polls answered, and
-every record the fake sent received (the loopback loses none). Measured: as a process,
-1784 answered (89 %) in a make test run while other engineers loaded this 2-core machine
-(load average 1-5); as a thread, 1732 and 1775 at load average 7-8. At load average 9-10
+every record the fake sent received (the loopback loses none; the reply to the run's
+last poll is read after the run). Measured: as a process, 1771-1791 answered (89 %)
+while other engineers loaded this 2-core machine (load average 1-5), with or without
+every core busy at nice 19; as a thread, 1732 and 1775 at load average 7-8. At load average 9-10
 of their normal-priority work the fake, thread or process, missed the 25 ms in every run
 (5 of 5): no margin survives that, on 2 cores.
 """
@@ -25,6 +26,7 @@ import json
 import struct
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -89,15 +91,20 @@ def test_an_active_exercise_runs_on_the_net_ft_driver(tmp_path):
                 hooks=RunHooks(twin=twin, before_period=serve), force_sensor=driver,
                 realtime=True,
             )  # fmt: skip
+            out, _ = fake.communicate(input="", timeout=30)  # it stops: nothing more is sent
+            sent = json.loads(out.strip().splitlines()[-1])["records_sent"]
+            # The reply to the run's last poll may still be on its way: read it.
+            deadline = time.monotonic() + 5.0
+            while driver.received < sent and time.monotonic() < deadline:
+                driver.read()
+                time.sleep(0.001)
             received, malformed = driver.received, driver.malformed
-        out, _ = fake.communicate(input="", timeout=30)
     finally:
         if fake.poll() is None:
             fake.kill()
             fake.communicate()
         block.close()
     assert fake.returncode == 0
-    sent = json.loads(out.strip().splitlines()[-1])["records_sent"]
     assert result.run.summary.status.value == "completed"
     assert result.run.summary.safety.events == ()
     # One sample per 5 ms poll (the run's 10 s and its start-up), few lost to timing.
