@@ -21,9 +21,12 @@ once it has finished (a state that stays).
 Still timed (why the module runs alone, ``WALL_CLOCK_MODULES``), as the console's
 promises, with what was measured here while other engineers loaded this 2-core machine
 (load average 5-11): the stop's latency from the click to the loop's category 1 event
-(<= 50 ms; 5-31 ms), the live view's and the plots' frame rates (>= 20 Hz; 40-45 Hz),
-and the history shown in another tab during a run (< 1 s; 350-420 ms at load average
-5-8; 1.1-3.4 s at 11-16, where it fails). The pictures of the live view are the canvases'
+(<= 50 ms; 5-31 ms; with every core busy at nice 19 as well, 6-38 ms), the live view's
+and the plots' frame rates (>= 20 Hz; 40-46 Hz, also with the cores busy), and the
+history shown in another tab during a run (< 1 s; 350-420 ms at load average 5-8;
+1.1-3.4 s at 11-16, where it fails; with every core busy at nice 19, 647-676 ms with
+this module alone and 1090 ms, a failure, once in a run of every wall-clock module: the
+thinnest margin of the suite). The pictures of the live view are the canvases'
 pixels read in the page, and "End session" is its button's click handler: an element's
 screenshot and Playwright's click wait for the element to stand still for two frames,
 which the live page on a machine at load average 11-19 did not give within 30 s.
