@@ -12,6 +12,7 @@ pictures (docs/console.md) into ``DIR``; without it the calls do nothing.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import re
@@ -20,12 +21,14 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
 import pytest
 from PIL import Image  # matplotlib's dependency: the documentation's pictures
+from playwright.sync_api import Browser, sync_playwright
 
 LONG_PROGRAM = {
     "name": "knee_passive_twenty",
@@ -58,6 +61,19 @@ def chromium_executable() -> str:
             pytrace=False,
         )
     return str(CHROMIUM)
+
+
+@contextlib.contextmanager
+def headless_chromium() -> Iterator[Browser]:
+    """Debian's Chromium, headless, through Playwright (its own browser is never fetched)."""
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=chromium_executable(), args=["--no-sandbox"]
+        )
+        try:
+            yield browser
+        finally:
+            browser.close()
 
 
 def free_port() -> int:

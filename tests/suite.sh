@@ -2,7 +2,10 @@
 # `make test` (after ruff): the suite in two parts, one after the other, so that no
 # wall-clock test ever shares the machine with the rest of the suite.
 #   1. The tests whose results do not depend on time (including PROCESS_MODULES, which
-#      only wait for other processes) on two workers (pytest-xdist, work stealing).
+#      only wait for other processes) on two workers (pytest-xdist), a module's tests on
+#      one worker in file order (--dist loadfile): several modules are a day at the
+#      clinic in order, sharing one console or run (split across workers, each worker
+#      made its own and a test found another's state missing).
 #   2. The wall-clock tests (real-time loops, rates, latencies, a browser: conftest.py's
 #      WALL_CLOCK_MODULES) alone, in one process at normal priority.
 # The second part runs even when the first fails; both print as they go, and a summary
@@ -13,7 +16,7 @@ shift
 
 started=$SECONDS
 echo "---- 1/2: the tests whose results do not depend on time (2 workers) ----"
-"$python" -m pytest -m "not wall_clock" -n 2 --dist worksteal "$@"
+"$python" -m pytest -m "not wall_clock" -n 2 --dist loadfile "$@"
 independent=$?
 independent_s=$(( SECONDS - started ))
 

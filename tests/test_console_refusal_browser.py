@@ -16,13 +16,13 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
 from console_browser_helpers import (
     VIEWPORT,
     ConsoleServer,
-    chromium_executable,
     free_port,
+    headless_chromium,
     initialise_console,
     screenshot,
 )
@@ -59,10 +59,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ConsoleServer]
 
 @pytest.fixture(scope="module")
 def page(console: ConsoleServer) -> Iterator[Page]:
-    with sync_playwright() as playwright:
-        browser: Browser = playwright.chromium.launch(
-            executable_path=chromium_executable(), args=["--no-sandbox"]
-        )
+    with headless_chromium() as browser:
         context = browser.new_context(viewport=VIEWPORT, base_url=console.url)
         tab = context.new_page()
         tab.goto("/login")
@@ -72,7 +69,6 @@ def page(console: ConsoleServer) -> Iterator[Page]:
         expect(tab.get_by_test_id("user")).to_contain_text(f"{THERAPIST} (therapist)")
         yield tab
         context.close()
-        browser.close()
 
 
 def test_the_short_program_is_refused_for_a_post_surgery_knee_then_fitted_and_run(

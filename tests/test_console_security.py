@@ -32,7 +32,14 @@ from rehabpm.components.operator import OperatorLink
 from rehabpm.console.app import COOKIE, create_app
 from rehabpm.console.config import ConsoleConfig, TlsConfig
 from rehabpm.console.runs import RunManager
-from rehabpm.console.security import MAX_BODY_BYTES, MAX_JSON_DEPTH, AttemptGate, json_depth
+from rehabpm.console.security import (
+    MAX_BODY_BYTES,
+    MAX_JSON_DEPTH,
+    AttemptGate,
+    LoginEnd,
+    LoginRegistry,
+    json_depth,
+)
 from rehabpm.paths import REPO, ROBOTS
 from rehabpm.sessions.accounts import (
     ACCOUNT_SCHEDULE,
@@ -43,7 +50,7 @@ from rehabpm.sessions.accounts import (
 )
 from rehabpm.sessions.audit import audit_entries
 from rehabpm.sessions.db import open_database
-from rehabpm.sessions.models import Program, ProgramExercise, utc_now
+from rehabpm.sessions.models import ConsoleLogin, Program, ProgramExercise, utc_now
 from rehabpm.sessions.patients import add_patient, list_patients
 
 THERAPIST = ("thera", "knee-ankle-hip-1")
@@ -896,6 +903,30 @@ def wait_for_run(http: httpx.Client, state: str, timeout_s: float = 60.0) -> dic
             return run
         assert time.monotonic() < deadline, run
         time.sleep(0.05)
+
+
+def test_a_login_that_idles_out_is_ended_in_the_database_before_it_is_refused(tmp_path):
+    """An idle login is written down as ended when it is refused, however soon after it was
+    read: a password change then finds no other live login to end, and another process
+    none to admit. (The registry's cache once refused it from memory only when it had been
+    read less than a second before, and a password change counted it as ended by itself.)"""
+    clock = Clock()
+    with open_database(tmp_path / "clinic.db") as db:
+        registry = LoginRegistry(db, idle_s=60.0, lifetime_s=3600.0, clock=clock)
+        idle = registry.open("ana", "therapist", must_change_password=False, remote=None)
+        changing = registry.open("ana", "therapist", must_change_password=False, remote=None)
+        clock.advance(61.0)
+        registry.touch(changing)  # only the idle login has been quiet for 61 s
+        # As the console's door asks: its fast path first (from memory), then the database's.
+        assert registry.cached(idle.sid) is not None  # not an answer: "ask the database"
+        assert registry.get(idle.sid) is None  # at once: its cached copy is fresh
+        assert registry.ended(idle.sid) is LoginEnd.IDLE
+        with db.session() as session:
+            ended = {row.id: row.ended_reason for row in session.scalars(sa.select(ConsoleLogin))}
+        assert sorted(ended.values(), key=str) == [None, LoginEnd.IDLE.value]
+        assert registry.close_user("ana", reason=LoginEnd.PASSWORD_CHANGED,
+                                   keep=changing.sid) == (0, 0)  # fmt: skip
+        assert LoginRegistry(db, idle_s=60.0, lifetime_s=3600.0, clock=clock).get(idle.sid) is None
 
 
 def test_the_login_that_started_a_run_keeps_its_stop_through_idle_time_and_a_password_change(

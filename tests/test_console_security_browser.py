@@ -20,9 +20,9 @@ import re
 from collections.abc import Iterator
 
 import pytest
-from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright
+from playwright.sync_api import Browser, BrowserContext, Page, expect
 
-from console_browser_helpers import VIEWPORT, chromium_executable, screenshot
+from console_browser_helpers import VIEWPORT, headless_chromium, screenshot
 from test_console_security import ENGINEER_PASSWORD, THERAPIST, Clock, Server, make_console
 
 expect.set_options(timeout=30_000)  # bounds a hang only: nothing here is timed
@@ -42,12 +42,9 @@ def console(tmp_path_factory) -> Iterator[tuple[Server, Clock, object]]:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Browser]:
-    with sync_playwright() as playwright:
-        launched = playwright.chromium.launch(
-            executable_path=chromium_executable(), args=["--no-sandbox"]
-        )
+    """Debian's Chromium, headless."""
+    with headless_chromium() as launched:
         yield launched
-        launched.close()
 
 
 @pytest.fixture

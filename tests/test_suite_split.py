@@ -72,6 +72,8 @@ def test_the_wall_clock_tests_run_alone_after_the_others_and_both_decide(
     other, wall = calls
     assert other["argv"][:4] == ["-m", "pytest", "-m", "not wall_clock"]
     assert "-n" in other["argv"] and other["argv"][other["argv"].index("-n") + 1] == "2"
+    # A module's tests stay on one worker, in file order (some share one console in order).
+    assert other["argv"][other["argv"].index("--dist") + 1] == "loadfile"
     assert wall["argv"] == ["-m", "pytest", "-m", "wall_clock"]  # one process, no workers
     assert wall["started"] >= other["ended"]  # nothing of the suite beside them
     assert "output of the time-independent part" in done.stdout

@@ -248,6 +248,9 @@ class _Entry:
     """The ``last_seen_at`` the database holds."""
     read_monotonic_s: float
     ended: LoginEnd | None = None
+    end_written: bool = False
+    """The database holds the end (``ended_at``); until it does, only :meth:`LoginRegistry.get`
+    may answer for this login, and it writes the end first."""
 
 
 _STALE = object()
@@ -335,6 +338,7 @@ class LoginRegistry:
             entry = self._cache.get(sid)
             if entry is not None:
                 entry.ended = entry.ended or reason
+                entry.end_written = True
 
     def close_user(
         self, username: str, *, reason: LoginEnd, keep: str | None = None
@@ -373,6 +377,7 @@ class LoginRegistry:
                     entry.login = replace(entry.login, run_only=True)
                 else:
                     entry.ended = entry.ended or reason
+                    entry.end_written = True
         return ended, kept
 
     def password_changed(self, sid: str) -> None:
@@ -403,10 +408,12 @@ class LoginRegistry:
                 return _STALE
             if not stale_ok and time.monotonic() - entry.read_monotonic_s > CACHE_S:
                 return _STALE
-            was_ended = entry.ended is not None
             login = self._judge(sid, entry)
-            if login is None and not was_ended:
-                return _STALE  # it ends now: get() writes that down
+            if login is None and not entry.end_written:
+                # It ends now (idle, lifetime, its run over) and the database does not say
+                # so yet: get() writes that down first, so that a password change, another
+                # process or a restart never takes it for a live login.
+                return _STALE
             return login
 
     def get(self, sid: object) -> Login | None:
@@ -436,7 +443,8 @@ class LoginRegistry:
                 ended = LoginEnd(row.ended_reason) if row.ended_at is not None else None
                 if entry is not None and entry.ended is not None:
                     ended = ended or entry.ended
-                entry = _Entry(row.id, login, last_seen, row.last_seen_at, time.monotonic(), ended)
+                entry = _Entry(row.id, login, last_seen, row.last_seen_at, time.monotonic(), ended,
+                               end_written=row.ended_at is not None)  # fmt: skip
                 self._cache[sid] = entry
                 result = self._judge(sid, entry)
                 ending = entry.ended if result is None and row.ended_at is None else None
@@ -446,6 +454,7 @@ class LoginRegistry:
                 )  # fmt: skip
             if ending is not None:
                 row.ended_at, row.ended_reason = self.clock(), ending.value
+                entry.end_written = True
             elif write_seen:
                 row.last_seen_at = entry.last_seen_at
                 entry.written_at = entry.last_seen_at
